@@ -1,0 +1,1 @@
+"""Meta-RL task families, the meta-episode wrapper and the environment registry."""
