@@ -1,0 +1,257 @@
+"""Typed run configuration, named presets (MAMBA, the Dreamer baselines, ablations) and `key=value` overrides.
+
+A `Config` is a frozen dataclass; every field carries a one-line meaning in its metadata (shown by
+`mamba-rl train --help-config`). `make_config(preset, env_id, overrides)` applies, in order: the defaults below
+(the DreamerV3 / MAMBA reference values, DESIGN section 5), the per-environment defaults of the reference
+configs, the preset, then the user's overrides, and validates the result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+
+def _f(default: Any, meaning: str, **kw) -> Any:
+    if isinstance(default, (dict, list)):
+        return field(default_factory=lambda: type(default)(default), metadata={"help": meaning, **kw})
+    return field(default=default, metadata={"help": meaning, **kw})
+
+
+@dataclass(frozen=True)
+class Config:
+    # --- run ---
+    env_id: str = _f("PRN", "environment id (see `mamba-rl envs`)")
+    env_kwargs: dict = _f({}, "keyword arguments for the environment constructor (set as env_kwargs.NAME=VALUE)")
+    preset: str = _f("mamba", "preset the config was built from (informational)")
+    seed: int = _f(0, "seed of every random number in the run")
+    steps: int = _f(100_000, "real environment steps to train for")
+    num_envs: int = _f(10, "parallel environments used for collection")
+    # --- observation (MAMBA change 1) ---
+    reward_in_obs: bool = _f(True, "append the last reward to the observation")
+    time_in_obs: bool = _f(True, "append the time step t/H to the observation")
+    # --- world model ---
+    deter: int = _f(512, "GRU deterministic state size")
+    hidden: int = _f(64, "RSSM hidden layer size")
+    stoch: int = _f(16, "number of stochastic categorical variables")
+    classes: int = _f(16, "classes per stochastic variable")
+    unimix: float = _f(0.01, "uniform mixture of the latent and discrete-action categoricals")
+    encoder_layers: int = _f(4, "layers of the vector encoder and decoder MLPs")
+    encoder_units: int = _f(512, "units of the vector encoder and decoder MLPs")
+    units: int = _f(128, "units of the reward, continue, actor and critic MLPs")
+    head_layers: int = _f(2, "layers of the reward, continue, actor and critic MLPs")
+    bins: int = _f(255, "two-hot bins of the reward and value heads")
+    free_bits: float = _f(1.0, "KL free bits (nats, per step after summing over latent variables)")
+    dyn_scale: float = _f(0.5, "scale of the dynamics KL loss")
+    rep_scale: float = _f(0.1, "scale of the representation KL loss")
+    model_lr: float = _f(1e-4, "world-model Adam learning rate")
+    model_eps: float = _f(1e-8, "world-model Adam epsilon")
+    model_clip: float = _f(1000.0, "world-model gradient-norm clip")
+    # --- sampling (MAMBA change 2) ---
+    sampling: str = _f("full", "'full': whole meta-episodes from their first step (MAMBA); 'chunks': random "
+                               "sub-sequences of chunk_length (Dreamer)", choices=("full", "chunks"))
+    batch_size: int = _f(16, "sequences per update (B)")
+    chunk_length: int = _f(64, "sub-sequence length for sampling='chunks'")
+    wm_indices: int = _f(64, "time indices per sequence at which the world-model loss is taken (L); 0 = all")
+    imag_starts: int = _f(512, "imagination start states per sequence (sampled with replacement); 0 = all")
+    # --- world-model horizon schedule (MAMBA change 3) ---
+    initial_wm_horizon: int = _f(50, "encoded prefix length H' at the start of training (sampling='full')")
+    wm_horizon_steps: int = _f(200_000, "env steps over which H' grows linearly to the full meta-episode; 0 = "
+                                        "no schedule (full length from the start)")
+    horizon_bucket: int = _f(50, "H' is rounded up to a multiple of this, so that each length compiles once")
+    # --- behaviour ---
+    imag_horizon: int = _f(10, "imagination horizon")
+    discount: float = _f(0.997, "discount")
+    lambda_: float = _f(0.95, "lambda of the lambda-returns")
+    actor_entropy: float = _f(3e-4, "actor entropy bonus")
+    actor_min_std: float = _f(0.1, "minimum std of the continuous actor")
+    actor_max_std: float = _f(1.0, "maximum std of the continuous actor")
+    actor_grad: str = _f("auto", "'dynamics' (backprop through the model), 'reinforce', or 'auto' (dynamics for "
+                                 "continuous actions, reinforce for discrete)", choices=("auto", "dynamics", "reinforce"))
+    actor_lr: float = _f(3e-5, "actor Adam learning rate")
+    critic_lr: float = _f(3e-5, "critic Adam learning rate")
+    ac_eps: float = _f(1e-5, "actor and critic Adam epsilon")
+    ac_clip: float = _f(100.0, "actor and critic gradient-norm clip")
+    retnorm_decay: float = _f(0.99, "EMA decay of the 5th / 95th return percentiles (update fraction 0.01)")
+    slow_critic_fraction: float = _f(0.02, "EMA fraction of the slow critic per update")
+    slow_critic_reg: float = _f(1.0, "weight of the slow-critic regulariser in the critic loss")
+    scan_unroll: int = _f(1, "unroll factor of the world-model scan (a speed knob, same result)")
+    # --- training loop ---
+    train_ratio: float = _f(0.01, "updates per collected env step times K: after S steps, do ratio*S/K updates")
+    prefill_episodes: int = _f(25, "meta-episodes collected with a random policy before training")
+    pretrain_updates: int = _f(100, "updates right after the prefill")
+    replay_capacity: int = _f(1_000_000, "replay capacity in env steps")
+    eval_every: int = _f(30_000, "env steps between evaluations")
+    eval_tasks: int = _f(100, "held-out tasks per evaluation (a fixed set, seeded apart from training)")
+    checkpoint_every: int = _f(30_000, "env steps between 'latest' checkpoints (also saved at every evaluation)")
+    log_every: int = _f(3_000, "env steps between metric log lines")
+    tensorboard: bool = _f(True, "write TensorBoard event files beside metrics.jsonl")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+FIELDS = {f.name: f for f in dataclasses.fields(Config)}
+
+
+class ConfigError(ValueError):
+    """A config that cannot work: names the field and the allowed values."""
+
+
+# Per-environment defaults from the reference configs (DESIGN section 5).
+ENV_DEFAULTS: dict[str, dict[str, Any]] = {
+    "PRN": dict(train_ratio=0.01, imag_horizon=2, encoder_layers=4),
+}
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # MAMBA: full meta-episodes, L random indices, horizon schedule, reward and time in the observation.
+    "mamba": dict(sampling="full"),
+    # Dreamer-Vanilla: DreamerV3 defaults (paper Appendix D): bigger latents and MLPs, horizon 15, chunks.
+    "dreamer-vanilla": dict(sampling="chunks", deter=512, hidden=512, stoch=32, classes=32, units=512,
+                            imag_horizon=15, wm_indices=0, imag_starts=0, wm_horizon_steps=0),
+    # Dreamer-Tune: MAMBA's sizes with DreamerV3's random sub-sequences, no horizon schedule.
+    "dreamer-tune": dict(sampling="chunks", wm_indices=0, imag_starts=0, wm_horizon_steps=0),
+    "mamba-no-schedule": dict(sampling="full", wm_horizon_steps=0),
+    "mamba-no-reward-obs": dict(sampling="full", reward_in_obs=False),
+}
+
+
+def canonical_env_key(env_id: str) -> str:
+    """'mamba_rl/PRN-v0' and 'PRN' share the same defaults."""
+    name = env_id.split("/")[-1]
+    return name.split("-v")[0] if "-v" in name else name
+
+
+def parse_value(name: str, text: str) -> Any:
+    """Parse a command-line value for field `name` to the field's type."""
+    kind = type(FIELDS[name].default) if FIELDS[name].default is not dataclasses.MISSING else dict
+    if kind is bool:
+        low = text.strip().lower()
+        if low in ("1", "true", "yes", "on"):
+            return True
+        if low in ("0", "false", "no", "off"):
+            return False
+        raise ConfigError(f"{name}: expected true/false, got {text!r}")
+    try:
+        if kind is int:
+            try:
+                return int(text)
+            except ValueError:
+                number = float(text)  # accepts 1e6
+                if number != int(number):
+                    raise
+                return int(number)
+        if kind is float:
+            return float(text)
+    except ValueError:
+        raise ConfigError(f"{name}: expected a {kind.__name__}, got {text!r}") from None
+    return text
+
+
+def _parse_json_like(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def parse_overrides(pairs: list[str]) -> dict[str, Any]:
+    """['steps=1e5', 'env_kwargs.goal_radius=0.5'] -> {'steps': 100000, 'env_kwargs': {'goal_radius': 0.5}}."""
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        if "=" not in pair:
+            raise ConfigError(f"override {pair!r} is not of the form key=value")
+        key, value = pair.split("=", 1)
+        key = key.strip()
+        if key.startswith("env_kwargs."):
+            out.setdefault("env_kwargs", {})[key.split(".", 1)[1]] = _parse_json_like(value)
+            continue
+        if key not in FIELDS:
+            raise ConfigError(unknown_field_message(key))
+        out[key] = parse_value(key, value)
+    return out
+
+
+def unknown_field_message(key: str) -> str:
+    import difflib
+
+    close = difflib.get_close_matches(key, FIELDS, n=3)
+    hint = f" Did you mean {', '.join(close)}?" if close else ""
+    return f"unknown config field {key!r}.{hint} Known fields: {', '.join(sorted(FIELDS))}"
+
+
+def make_config(preset: str = "mamba", env_id: str = "PRN", overrides: dict[str, Any] | None = None) -> Config:
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; choose one of: {', '.join(PRESETS)}")
+    values: dict[str, Any] = {"env_id": env_id, "preset": preset}
+    values.update(ENV_DEFAULTS.get(canonical_env_key(env_id), {}))
+    values.update(PRESETS[preset])
+    overrides = dict(overrides or {})
+    if "env_kwargs" in overrides:
+        values["env_kwargs"] = {**values.get("env_kwargs", {}), **overrides.pop("env_kwargs")}
+    for key in overrides:
+        if key not in FIELDS:
+            raise ConfigError(unknown_field_message(key))
+    values.update(overrides)
+    config = Config(**values)
+    validate(config)
+    return config
+
+
+def validate(config: Config) -> None:
+    """Fail at start-up, naming the field and what is allowed."""
+    for name, f in FIELDS.items():
+        value = getattr(config, name)
+        choices = f.metadata.get("choices")
+        if choices and value not in choices:
+            raise ConfigError(f"{name}={value!r} is not allowed; choose one of: {', '.join(choices)}")
+        default = f.default
+        if isinstance(default, bool) and not isinstance(value, bool):
+            raise ConfigError(f"{name} must be true or false, got {value!r}")
+        if isinstance(default, (int, float)) and not isinstance(default, bool):
+            if not isinstance(value, (int, float)) or isinstance(value, bool):
+                raise ConfigError(f"{name} must be a number, got {value!r}")
+    positive = ["steps", "num_envs", "deter", "hidden", "stoch", "classes", "encoder_layers", "encoder_units",
+                "units", "head_layers", "bins", "batch_size", "chunk_length", "imag_horizon", "horizon_bucket",
+                "eval_every", "eval_tasks", "checkpoint_every", "log_every", "scan_unroll", "replay_capacity"]
+    for name in positive:
+        if getattr(config, name) <= 0:
+            raise ConfigError(f"{name} must be > 0, got {getattr(config, name)!r}")
+    non_negative = ["wm_indices", "imag_starts", "wm_horizon_steps", "prefill_episodes", "pretrain_updates",
+                    "free_bits", "dyn_scale", "rep_scale", "actor_entropy", "train_ratio", "slow_critic_reg"]
+    for name in non_negative:
+        if getattr(config, name) < 0:
+            raise ConfigError(f"{name} must be >= 0, got {getattr(config, name)!r}")
+    unit = ["unimix", "discount", "lambda_", "retnorm_decay", "slow_critic_fraction"]
+    for name in unit:
+        if not 0.0 <= getattr(config, name) <= 1.0:
+            raise ConfigError(f"{name} must be in [0, 1], got {getattr(config, name)!r}")
+    for name in ["model_lr", "actor_lr", "critic_lr", "model_eps", "ac_eps", "model_clip", "ac_clip"]:
+        if getattr(config, name) <= 0:
+            raise ConfigError(f"{name} must be > 0, got {getattr(config, name)!r}")
+    if not 0 < config.actor_min_std <= config.actor_max_std:
+        raise ConfigError("actor_min_std must be > 0 and <= actor_max_std")
+    if config.initial_wm_horizon <= 1:
+        raise ConfigError(f"initial_wm_horizon must be > 1, got {config.initial_wm_horizon}")
+    if not isinstance(config.env_kwargs, dict):
+        raise ConfigError("env_kwargs must be a mapping of constructor keyword arguments")
+
+
+def config_from_dict(values: dict) -> Config:
+    """Rebuild a saved config (run_dir/config.json); unknown keys are an error (a newer or foreign run)."""
+    for key in values:
+        if key not in FIELDS:
+            raise ConfigError(unknown_field_message(key))
+    config = Config(**values)
+    validate(config)
+    return config
+
+
+def describe_fields() -> str:
+    lines = []
+    for name, f in FIELDS.items():
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        lines.append(f"  {name} = {default!r}\n      {f.metadata['help']}")
+    return "\n".join(lines)

@@ -1,0 +1,165 @@
+"""The agent: builds the networks once and exposes `init`, `act` and `train_step` as pure jitted functions.
+
+All learnable state lives in `TrainState` (pure dicts of arrays plus Optax states), so it can be checkpointed,
+donated to `train_step`, and restored onto the same structure. The Flax NNX graph definitions are static and
+held by `DreamerAgent`; inside jit the modules are rebuilt from them with `nnx.merge`, which costs nothing at
+run time (a `jax.jit` over split state is ~10x cheaper per call than `nnx.jit`, DESIGN section 1).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import nnx
+
+from mamba_rl.config import Config
+from mamba_rl.dreamer.behavior import Actor, Critic, ReturnNorm, actor_loss, critic_loss
+from mamba_rl.dreamer.rssm import LatentState, features
+from mamba_rl.dreamer.world_model import Batch, WorldModel, gather_time, sample_indices, world_model_loss
+
+
+class TrainState(NamedTuple):
+    world_model: dict
+    actor: dict
+    critic: dict
+    slow_critic: dict
+    world_model_opt: optax.OptState
+    actor_opt: optax.OptState
+    critic_opt: optax.OptState
+    return_norm: ReturnNorm
+    updates: jax.Array  # int32 scalar
+
+
+class PolicyCarry(NamedTuple):
+    """Recurrent state of the acting policy for N environments."""
+    deter: jax.Array  # [N, D]
+    stoch: jax.Array  # [N, S, C]
+    prev_action: jax.Array  # [N, A]
+
+
+def _pure(module: nnx.Module) -> dict:
+    return nnx.to_pure_dict(nnx.state(module))
+
+
+def _adam(lr: float, eps: float, clip: float) -> optax.GradientTransformation:
+    return optax.chain(optax.clip_by_global_norm(clip), optax.adam(lr, eps=eps))
+
+
+class DreamerAgent:
+    """MAMBA / Dreamer agent for a vector observation of `obs_dim` and `action_dim` actions."""
+
+    def __init__(self, config: Config, obs_dim: int, action_dim: int, discrete: bool):
+        self.config, self.obs_dim, self.action_dim, self.discrete = config, obs_dim, action_dim, discrete
+        self.reinforce = config.actor_grad == "reinforce" or (config.actor_grad == "auto" and discrete)
+        rngs = nnx.Rngs(config.seed)
+        feat_dim = config.stoch * config.classes + config.deter
+        world_model = WorldModel(obs_dim, action_dim, config, rngs=rngs)
+        actor = Actor(feat_dim, action_dim, discrete, config, rngs=rngs)
+        critic = Critic(feat_dim, config, rngs=rngs)
+        self._wm_graph = nnx.graphdef(world_model)
+        self._actor_graph = nnx.graphdef(actor)
+        self._critic_graph = nnx.graphdef(critic)
+        self._initial = (_pure(world_model), _pure(actor), _pure(critic))
+        self.wm_tx = _adam(config.model_lr, config.model_eps, config.model_clip)
+        self.actor_tx = _adam(config.actor_lr, config.ac_eps, config.ac_clip)
+        self.critic_tx = _adam(config.critic_lr, config.ac_eps, config.ac_clip)
+        self.act = jax.jit(self._act, static_argnames=("explore",))
+        self.train_step = jax.jit(self._train_step, donate_argnums=(0,))
+
+    # ----- state -----
+    def init_state(self) -> TrainState:
+        wm, actor, critic = jax.tree_util.tree_map(jnp.array, self._initial)
+        return TrainState(
+            world_model=wm, actor=actor, critic=critic, slow_critic=jax.tree_util.tree_map(jnp.array, critic),
+            world_model_opt=self.wm_tx.init(wm), actor_opt=self.actor_tx.init(actor),
+            critic_opt=self.critic_tx.init(critic), return_norm=ReturnNorm(jnp.zeros(()), jnp.zeros(())),
+            updates=jnp.zeros((), jnp.int32))
+
+    def init_carry(self, num_envs: int) -> PolicyCarry:
+        c = self.config
+        return PolicyCarry(jnp.zeros((num_envs, c.deter)), jnp.zeros((num_envs, c.stoch, c.classes)),
+                           jnp.zeros((num_envs, self.action_dim)))
+
+    def world_model(self, params: dict) -> WorldModel:
+        return nnx.merge(self._wm_graph, params)
+
+    def actor(self, params: dict) -> Actor:
+        return nnx.merge(self._actor_graph, params)
+
+    def critic(self, params: dict) -> Critic:
+        return nnx.merge(self._critic_graph, params)
+
+    # ----- acting -----
+    def _act(self, world_model_params: dict, actor_params: dict, carry: PolicyCarry, obs: jax.Array,
+             is_first: jax.Array, key: jax.Array, explore: bool = True):
+        """One posterior step and one action for N environments.
+
+        obs [N, D], is_first [N] bool -> (action [N, A] (continuous in [-1, 1], or one-hot), new carry).
+        The latent is reset only where is_first is set.
+        """
+        world_model, actor = self.world_model(world_model_params), self.actor(actor_params)
+        post_key, action_key = jax.random.split(key)
+        embed = world_model.encoder(obs)
+        state = world_model.rssm.obs_step(LatentState(carry.deter, carry.stoch), carry.prev_action, embed,
+                                          is_first, post_key)
+        feat = features(state)
+        action = actor.sample(feat, action_key)[0] if explore else actor.mode(feat)
+        action = jax.lax.stop_gradient(action)
+        if self.discrete:
+            action = jax.nn.one_hot(jnp.argmax(action, -1), self.action_dim)
+        else:
+            action = jnp.clip(action, -1.0, 1.0)  # what the environment executes is what the model sees
+        return action, PolicyCarry(state.deter, state.stoch, action)
+
+    # ----- learning -----
+    def _train_step(self, state: TrainState, batch: Batch, key: jax.Array):
+        c = self.config
+        wm_key, start_key, actor_key = jax.random.split(key, 3)
+        sg = jax.lax.stop_gradient
+
+        def wm_loss_fn(params):
+            return world_model_loss(self.world_model(params), batch, wm_key, c)
+
+        (_, (posterior, wm_metrics)), wm_grads = jax.value_and_grad(wm_loss_fn, has_aux=True)(state.world_model)
+        wm_updates, wm_opt = self.wm_tx.update(wm_grads, state.world_model_opt, state.world_model)
+        wm_params = optax.apply_updates(state.world_model, wm_updates)
+
+        # Imagination starts: M posterior states per sequence (L random indices for MAMBA, all for Dreamer).
+        index = sample_indices(start_key, batch.mask, c.imag_starts)  # [B, M]
+        flat = lambda x: sg(gather_time(x, index)).reshape(-1, *x.shape[2:])  # noqa: E731  [B*M, ...]
+        start = LatentState(flat(posterior.deter), flat(posterior.stoch))
+        start_cont = 1.0 - flat(batch.is_terminal).astype(jnp.float32)
+
+        frozen_wm = self.world_model(sg(wm_params))
+        critic = self.critic(state.critic)
+
+        def actor_loss_fn(params):
+            return actor_loss(self.actor(params), frozen_wm, critic, state.return_norm, start, start_cont,
+                              actor_key, c, self.reinforce)
+
+        (_, (traj, returns, return_norm, actor_metrics)), actor_grads = jax.value_and_grad(
+            actor_loss_fn, has_aux=True)(state.actor)
+        actor_updates, actor_opt = self.actor_tx.update(actor_grads, state.actor_opt, state.actor)
+        actor_params = optax.apply_updates(state.actor, actor_updates)
+
+        slow_critic = self.critic(state.slow_critic)
+
+        def critic_loss_fn(params):
+            return critic_loss(self.critic(params), slow_critic, sg(traj.feat), returns, traj.weight, c)
+
+        (_, critic_metrics), critic_grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(state.critic)
+        critic_updates, critic_opt = self.critic_tx.update(critic_grads, state.critic_opt, state.critic)
+        critic_params = optax.apply_updates(state.critic, critic_updates)
+        fraction = c.slow_critic_fraction
+        slow_params = jax.tree_util.tree_map(lambda s, f: (1 - fraction) * s + fraction * f,
+                                             state.slow_critic, critic_params)
+
+        metrics = {**wm_metrics, **actor_metrics, **critic_metrics,
+                   "wm/grad_norm": optax.global_norm(wm_grads), "actor/grad_norm": optax.global_norm(actor_grads),
+                   "critic/grad_norm": optax.global_norm(critic_grads)}
+        new_state = TrainState(wm_params, actor_params, critic_params, slow_params, wm_opt, actor_opt,
+                               critic_opt, return_norm, state.updates + 1)
+        return new_state, metrics

@@ -1,0 +1,143 @@
+"""Recurrent state-space model: a LayerNorm GRU (deterministic state) with discrete stochastic latents.
+
+State s_t = (deter h_t [D], stoch z_t [S, C] one-hot). One step:
+    h_t = GRU(h_{t-1}, img_in(z_{t-1}, a_{t-1}))      prior   p(z_t | h_t)
+    posterior q(z_t | h_t, e_t) with e_t the observation embedding.
+
+Linear layers over concatenated inputs are kept as one weight per input part (same function as one weight over
+the concatenation), so that the parts that do not depend on the recurrent state (the embedding and the action)
+are projected for the whole sequence in one large matmul before the scan, and the prior, which depends only on
+h_t, is computed after the scan and only where it is needed.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+
+from mamba_rl.dreamer.dists import categorical_mode, straight_through_gumbel, straight_through_sample, unimix_logits
+from mamba_rl.dreamer.nets import NormDense
+
+
+class LatentState(NamedTuple):
+    deter: jax.Array  # [..., D]
+    stoch: jax.Array  # [..., S, C] one-hot (straight-through)
+
+
+def features(state: LatentState) -> jax.Array:
+    """[..., D], [..., S, C] -> [..., S*C + D]: the input of every head."""
+    stoch = state.stoch.reshape(*state.stoch.shape[:-2], -1)
+    return jnp.concatenate([stoch, state.deter], -1)
+
+
+class RSSM(nnx.Module):
+    def __init__(self, embed_dim: int, action_dim: int, *, deter: int, hidden: int, stoch: int, classes: int,
+                 unimix: float, rngs: nnx.Rngs):
+        self.deter_dim, self.stoch_dim, self.classes, self.unimix = deter, stoch, classes, unimix
+        flat = stoch * classes
+        dense = lambda i, o: nnx.Linear(i, o, use_bias=False, rngs=rngs)  # noqa: E731
+        # img_in: [z, a] -> hidden
+        self.img_in_stoch = dense(flat, hidden)
+        self.img_in_action = dense(action_dim, hidden)
+        self.img_in_norm = nnx.LayerNorm(hidden, epsilon=1e-3, rngs=rngs)
+        # LayerNorm GRU: [x, h] -> (reset, candidate, update)
+        self.gru_input = dense(hidden, 3 * deter)
+        self.gru_state = dense(deter, 3 * deter)
+        self.gru_norm = nnx.LayerNorm(3 * deter, epsilon=1e-3, rngs=rngs)
+        # prior: h -> logits
+        self.prior_hidden = NormDense(deter, hidden, rngs=rngs)
+        self.prior_out = nnx.Linear(hidden, flat, rngs=rngs)
+        # posterior: [h, e] -> logits
+        self.post_deter = dense(deter, hidden)
+        self.post_embed = dense(embed_dim, hidden)
+        self.post_norm = nnx.LayerNorm(hidden, epsilon=1e-3, rngs=rngs)
+        self.post_out = nnx.Linear(hidden, flat, rngs=rngs)
+        self.initial_deter = nnx.Param(jnp.zeros((deter,)))  # learned initial state, tanh-squashed
+
+    # ----- pieces -----
+    def _gru(self, deter: jax.Array, x: jax.Array) -> jax.Array:
+        parts = self.gru_norm(self.gru_input(x) + self.gru_state(deter))
+        reset, cand, update = jnp.split(parts, 3, -1)
+        reset = jax.nn.sigmoid(reset)
+        cand = jnp.tanh(reset * cand)
+        update = jax.nn.sigmoid(update - 1.0)  # bias -1: lean towards keeping the state early in training
+        return update * cand + (1.0 - update) * deter
+
+    def _img_in(self, stoch: jax.Array, action_proj: jax.Array) -> jax.Array:
+        flat = stoch.reshape(*stoch.shape[:-2], -1)
+        return jax.nn.silu(self.img_in_norm(self.img_in_stoch(flat) + action_proj))
+
+    def _to_log_probs(self, logits: jax.Array) -> jax.Array:
+        logits = logits.reshape(*logits.shape[:-1], self.stoch_dim, self.classes)
+        return unimix_logits(logits, self.unimix)
+
+    def prior_log_probs(self, deter: jax.Array) -> jax.Array:
+        """[..., D] -> [..., S, C]"""
+        return self._to_log_probs(self.prior_out(self.prior_hidden(deter)))
+
+    def _post_log_probs(self, deter: jax.Array, embed_proj: jax.Array) -> jax.Array:
+        hidden = jax.nn.silu(self.post_norm(self.post_deter(deter) + embed_proj))
+        return self._to_log_probs(self.post_out(hidden))
+
+    def initial_state(self, batch_shape: tuple[int, ...]) -> LatentState:
+        deter = jnp.tanh(self.initial_deter[...])
+        stoch = categorical_mode(self.prior_log_probs(deter))
+        return LatentState(jnp.broadcast_to(deter, (*batch_shape, self.deter_dim)),
+                           jnp.broadcast_to(stoch, (*batch_shape, self.stoch_dim, self.classes)))
+
+    # ----- steps -----
+    def img_step(self, state: LatentState, action: jax.Array, key: jax.Array) -> LatentState:
+        """Prior step used in imagination: [N, ...] -> [N, ...]."""
+        deter = self._gru(state.deter, self._img_in(state.stoch, self.img_in_action(action)))
+        log_probs = self.prior_log_probs(deter)
+        stoch = straight_through_sample(key, log_probs)
+        return LatentState(deter, stoch)
+
+    def obs_step(self, state: LatentState, prev_action: jax.Array, embed: jax.Array, is_first: jax.Array,
+                 key: jax.Array) -> LatentState:
+        """Posterior step used when acting: resets to the initial state where is_first [N]."""
+        state, prev_action = self._reset(state, prev_action, is_first)
+        deter = self._gru(state.deter, self._img_in(state.stoch, self.img_in_action(prev_action)))
+        log_probs = self._post_log_probs(deter, self.post_embed(embed))
+        return LatentState(deter, straight_through_sample(key, log_probs))
+
+    def _reset(self, state: LatentState, prev_action: jax.Array, is_first: jax.Array):
+        init = self.initial_state(is_first.shape)
+        keep = ~is_first
+        state = LatentState(jnp.where(keep[..., None], state.deter, init.deter),
+                            jnp.where(keep[..., None, None], state.stoch, init.stoch))
+        return state, prev_action * keep[..., None]
+
+    def observe(self, embed: jax.Array, prev_action: jax.Array, is_first: jax.Array, key: jax.Array,
+                unroll: int = 1) -> tuple[LatentState, jax.Array]:
+        """Posterior over a whole sequence, starting from the initial state.
+
+        embed [B, T, E], prev_action [B, T, A], is_first [B, T] -> (states [B, T, ...], post log-probs [B, T, S, C]).
+        The state is reset only where is_first is set, never elsewhere (sub-episode boundaries carry it on).
+        """
+        batch, length = is_first.shape
+        prev_action = prev_action * (~is_first)[..., None]
+        action_proj = self.img_in_action(prev_action)  # [B, T, H]
+        embed_proj = self.post_embed(embed)  # [B, T, H]
+        gumbel = jax.random.gumbel(key, (length, batch, self.stoch_dim, self.classes))  # [T, B, S, C]
+        init = self.initial_state((batch,))
+
+        def step(state: LatentState, inputs):
+            action_proj_t, embed_proj_t, is_first_t, gumbel_t = inputs
+            keep = ~is_first_t
+            deter = jnp.where(keep[:, None], state.deter, init.deter)
+            stoch = jnp.where(keep[:, None, None], state.stoch, init.stoch)
+            deter = self._gru(deter, self._img_in(stoch, action_proj_t))
+            log_probs = self._post_log_probs(deter, embed_proj_t)
+            stoch = straight_through_gumbel(log_probs, gumbel_t)
+            return LatentState(deter, stoch), (deter, stoch, log_probs)
+
+        time_major = lambda x: jnp.swapaxes(x, 0, 1)  # noqa: E731
+        inputs = (time_major(action_proj), time_major(embed_proj), time_major(is_first), gumbel)
+        _, (deter, stoch, log_probs) = jax.lax.scan(step, init, inputs, unroll=unroll)
+        states = LatentState(time_major(deter), time_major(stoch))  # [B, T, ...]
+        return states, time_major(log_probs)
+

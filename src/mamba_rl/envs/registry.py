@@ -1,0 +1,150 @@
+"""Environment ids -> constructors, and their registration with Gymnasium.
+
+Every family of mamba-rl has a functional (pure JAX) constructor and a Gymnasium id (``mamba_rl/<Name>-v0``,
+plus a short alias such as ``PRN``). ``make_vector`` takes the fast functional path when the id has one and
+otherwise wraps ANY registered Gymnasium id whose env implements the ``MetaEnv`` protocol (``sample_task`` /
+``set_task``), so user environments work with no change to the library.
+
+For a plain Gymnasium user env, K and T come from the kwargs ``num_sub_episodes`` / ``sub_episode_length``
+or, when absent, from the env's attributes of those names. Those two kwargs are also forwarded to the env's
+constructor when it accepts them.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+from typing import Any, Callable, NamedTuple
+
+import gymnasium
+
+from mamba_rl.envs.core import FunctionalEnv, GymnasiumFace, action_space_of, observation_space_of
+from mamba_rl.envs.meta import MetaEpisodeFn
+from mamba_rl.envs.point_robot import PointRobotNavigation
+from mamba_rl.envs.vector import FunctionalVectorEnv, GymnasiumVectorEnv, VectorMetaEnv
+
+_EPISODE_KWARGS = ("sub_episode_length", "num_sub_episodes")
+
+
+class EnvEntry(NamedTuple):
+    gym_id: str
+    alias: str
+    make: Callable[..., FunctionalEnv]
+
+
+_FUNCTIONAL: dict[str, EnvEntry] = {}  # Gymnasium id -> entry
+_ALIASES: dict[str, str] = {}  # short alias -> Gymnasium id
+
+
+def register_functional(gym_id: str, alias: str, make: Callable[..., FunctionalEnv]) -> None:
+    """Register a functional family under ``gym_id`` (also registered with Gymnasium) and ``alias``."""
+    _FUNCTIONAL[gym_id] = EnvEntry(gym_id, alias, make)
+    _ALIASES[alias] = gym_id
+    if gym_id not in gymnasium.registry:
+        gymnasium.register(id=gym_id, entry_point=_gymnasium_creator(make), disable_env_checker=True)
+
+
+def _gymnasium_creator(make: Callable[..., FunctionalEnv]) -> Callable[..., gymnasium.Env]:
+    def create(render_mode: str | None = None, **kwargs: Any) -> gymnasium.Env:
+        return GymnasiumFace(make(**kwargs), render_mode=render_mode)
+
+    return create
+
+
+def _canonical_id(env_id: str) -> str:
+    return _ALIASES.get(env_id, env_id)
+
+
+def _known_ids_message(env_id: str) -> str:
+    ours = ", ".join(f"{entry.gym_id} (alias {entry.alias})" for entry in _FUNCTIONAL.values())
+    return (
+        f"unknown environment id {env_id!r}. Known ids: {ours}. Any registered Gymnasium id whose env "
+        "implements the MetaEnv protocol (sample_task(rng), set_task(task)) also works: register it with "
+        "gymnasium.register(...) (or pass 'your_module:YourEnv-v0') first."
+    )
+
+
+def _gymnasium_id_exists(env_id: str) -> bool:
+    if ":" in env_id:  # 'module:Env-v0': importing the module registers the id
+        module, _, env_id = env_id.partition(":")
+        try:
+            importlib.import_module(module)
+        except ImportError:
+            return False
+    return env_id in gymnasium.registry
+
+
+def make_functional(env_id: str, **kwargs: Any) -> FunctionalEnv | None:
+    """The functional env for ``env_id``; None for a Gymnasium id without one; ValueError if unknown."""
+    gym_id = _canonical_id(env_id)
+    if gym_id in _FUNCTIONAL:
+        return _FUNCTIONAL[gym_id].make(**kwargs)
+    if _gymnasium_id_exists(gym_id):
+        return None
+    raise ValueError(_known_ids_message(env_id))
+
+
+def _creator_accepts(env_id: str, name: str) -> bool:
+    """Whether the Gymnasium id's constructor takes keyword ``name`` (directly or through **kwargs)."""
+    creator = gymnasium.spec(env_id).entry_point
+    if isinstance(creator, str):
+        creator = gymnasium.envs.registration.load_env_creator(creator)
+    try:
+        parameters = inspect.signature(creator).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    return any(p.name == name or p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters)
+
+
+def make_vector(
+    env_id: str,
+    num_envs: int,
+    seed: int,
+    reward_in_obs: bool = True,
+    time_in_obs: bool = True,
+    **env_kwargs: Any,
+) -> VectorMetaEnv:
+    """``num_envs`` meta-environments of ``env_id``: functional when possible, else over Gymnasium."""
+    functional = make_functional(env_id, **env_kwargs)
+    if functional is not None:
+        return FunctionalVectorEnv(MetaEpisodeFn(functional, reward_in_obs, time_in_obs), num_envs, seed)
+
+    episode = {name: env_kwargs.pop(name) for name in _EPISODE_KWARGS if name in env_kwargs}
+    constructor_kwargs = dict(env_kwargs)
+    for name, value in episode.items():
+        if _creator_accepts(env_id, name):
+            constructor_kwargs[name] = value
+
+    def make_one() -> gymnasium.Env:
+        return gymnasium.make(env_id, **constructor_kwargs)
+
+    return GymnasiumVectorEnv(
+        [make_one] * num_envs,
+        seed,
+        reward_in_obs=reward_in_obs,
+        time_in_obs=time_in_obs,
+        sub_episode_length=episode.get("sub_episode_length"),
+        num_sub_episodes=episode.get("num_sub_episodes"),
+    )
+
+
+def list_envs() -> list[dict[str, Any]]:
+    """One dict per built-in family: id, alias, observation_space, action_space, T, K, description."""
+    rows = []
+    for entry in _FUNCTIONAL.values():
+        env = entry.make()
+        rows.append(
+            {
+                "id": entry.gym_id,
+                "alias": entry.alias,
+                "observation_space": str(observation_space_of(env)),
+                "action_space": str(action_space_of(env)),
+                "T": env.sub_episode_length,
+                "K": env.num_sub_episodes,
+                "description": env.description,
+            }
+        )
+    return rows
+
+
+register_functional("mamba_rl/PRN-v0", "PRN", PointRobotNavigation)

@@ -1,0 +1,118 @@
+"""Run metrics: one JSON line per `log` call in `metrics.jsonl`, mirrored as TensorBoard scalars.
+
+Each line is `{"step": ..., "time": ..., <metric>: <value>, ...}` where `time` is wall-clock seconds since
+this logger was opened (it restarts from 0 when a run is resumed; `step` is what continues). Non-finite
+values are written as `null` (JSON has no NaN) and are not sent to TensorBoard. The file is opened for
+appending, so a resumed run adds to it and never truncates what is there.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import warnings
+from collections.abc import Mapping
+from numbers import Integral, Real
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+METRICS_FILE = "metrics.jsonl"
+TENSORBOARD_DIR = "tb"
+_RESERVED_KEYS = ("step", "time")
+
+
+def _to_json_number(key: str, value: Any) -> int | float | None:
+    """A metric value as an int, a finite float, or None for NaN / infinity."""
+    if hasattr(value, "shape") and getattr(value, "shape") == ():  # numpy / jax 0-d arrays
+        value = value.item()
+    if isinstance(value, (bool, np.bool_)):
+        return int(value)
+    if isinstance(value, Integral):
+        return int(value)
+    if isinstance(value, Real):
+        value = float(value)
+        return value if math.isfinite(value) else None
+    raise TypeError(f"metric {key!r} must be a number, got {type(value).__name__} ({value!r})")
+
+
+class RunLogger:
+    """Appends metrics to `directory/metrics.jsonl` and (optionally) TensorBoard under `directory/tb`."""
+
+    def __init__(self, directory: str | Path, use_tensorboard: bool = True):
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.metrics_path = self.directory / METRICS_FILE
+        self._start_time = time.monotonic()
+        needs_newline = self._ends_mid_line(self.metrics_path)
+        self._file = open(self.metrics_path, "a", encoding="utf-8")
+        if needs_newline:  # a crash cut the last line short; keep our first line separate from it
+            self._file.write("\n")
+        self._writer = None
+        if use_tensorboard:
+            from tensorboardX import SummaryWriter
+
+            self._writer = SummaryWriter(str(self.directory / TENSORBOARD_DIR), flush_secs=10)
+
+    @staticmethod
+    def _ends_mid_line(path: Path) -> bool:
+        if not path.exists() or path.stat().st_size == 0:
+            return False
+        with open(path, "rb") as file:
+            file.seek(-1, 2)
+            return file.read(1) != b"\n"
+
+    def log(self, step: int, metrics: Mapping[str, Any]) -> None:
+        """Writes one record for `step`; values must be numbers (Python, numpy or 0-d jax arrays)."""
+        if self._file.closed:
+            raise RuntimeError(f"RunLogger for {self.directory} is closed")
+        for key in _RESERVED_KEYS:
+            if key in metrics:
+                raise ValueError(f"metric name {key!r} is reserved by the logger")
+        values = {str(key): _to_json_number(str(key), value) for key, value in metrics.items()}
+        record = {"step": int(step), "time": round(time.monotonic() - self._start_time, 3), **values}
+        self._file.write(json.dumps(record, allow_nan=False) + "\n")
+        self._file.flush()
+        if self._writer is not None:
+            for key, value in values.items():
+                if value is not None:
+                    self._writer.add_scalar(key, value, global_step=int(step))
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self._file.close()
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+    def __enter__(self) -> RunLogger:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+
+def read_metrics(path: str | Path) -> list[dict[str, Any]]:
+    """Records from a `metrics.jsonl` file (or a run directory holding one), in file order.
+
+    A cut-short line (a crash mid-write) is skipped with a warning; `null` values come back as NaN.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / METRICS_FILE
+    if not path.exists():
+        raise FileNotFoundError(f"no metrics file at {path}")
+    records = []
+    with open(path, encoding="utf-8") as file:
+        for line_number, line in enumerate(file, start=1):
+            if not line.strip():
+                continue
+            try:
+                record = json.loads(line)
+            except json.JSONDecodeError:
+                warnings.warn(f"{path}:{line_number}: skipping an unreadable (cut-short?) line", stacklevel=2)
+                continue
+            records.append({key: (math.nan if value is None else value) for key, value in record.items()})
+    return records

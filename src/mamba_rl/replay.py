@@ -1,0 +1,322 @@
+"""Replay of whole meta-episodes, kept in memory and mirrored to disk, sampled MAMBA- or Dreamer-style.
+
+An episode is a dict of numpy arrays sharing one leading length L (L varies across episodes), e.g.
+`obs f32[L, D]`, `action f32[L, A]` (the action that led to this observation; zeros at the first step),
+`reward f32[L]`, `is_first bool[L]`, `is_last bool[L]`, `is_terminal bool[L]`. Keys are treated generically;
+the first stored episode fixes the key set, trailing shapes and dtypes.
+
+On disk (when a directory is given) each episode is one file `<index:08d>-<length>.npz`, written to a
+temporary file in the same directory and then renamed, so a crash never leaves a half file under a final
+name. `MetaEpisodeReplay.load` rebuilds the replay from those files for `--resume`.
+
+Sampling:
+- `sample_full` (MAMBA): whole meta-episodes from their first step, cut to a prefix length.
+- `sample_chunks` (Dreamer): random windows inside episodes.
+Both pad short episodes with zeros at the end and add `mask f32[B, length]` (1 valid, 0 padding).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import warnings
+import zipfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+MASK_KEY = "mask"
+_EPISODE_FILE = re.compile(r"^(?P<index>\d{8,})-(?P<length>\d+)\.npz$")
+_TEMP_SUFFIX = ".tmp"
+
+Episode = dict[str, np.ndarray]
+
+
+class ReplayFileError(RuntimeError):
+    """An episode file on disk cannot be read or does not match the replay's episodes."""
+
+
+@dataclass(frozen=True)
+class _Field:
+    """What every stored episode must have under one key."""
+
+    trailing_shape: tuple[int, ...]
+    dtype: np.dtype
+
+
+@dataclass(frozen=True)
+class _StoredEpisode:
+    index: int
+    length: int
+    arrays: Episode  # read-only arrays [length, ...]
+
+
+def episode_file_name(index: int, length: int) -> str:
+    return f"{index:08d}-{length}.npz"
+
+
+class MetaEpisodeReplay:
+    """Whole meta-episodes in memory (and on disk when `directory` is set), evicted oldest-first.
+
+    `capacity_steps` bounds the total number of stored steps; the episode just added is never evicted,
+    even when it alone exceeds the capacity.
+    """
+
+    def __init__(self, directory: str | Path | None, capacity_steps: int = 1_000_000):
+        if capacity_steps <= 0:
+            raise ValueError(f"capacity_steps must be positive, got {capacity_steps}")
+        self.directory = None if directory is None else Path(directory)
+        self.capacity_steps = int(capacity_steps)
+        self._episodes: list[_StoredEpisode] = []
+        self._fields: dict[str, _Field] | None = None
+        self._num_steps = 0
+        self._next_index = 0
+        if self.directory is not None:
+            existing = _list_episode_files(self.directory) if self.directory.is_dir() else []
+            if existing:
+                raise FileExistsError(
+                    f"replay directory {self.directory} already holds {len(existing)} episode files; "
+                    f"use MetaEpisodeReplay.load(...) to resume from them, or choose an empty directory"
+                )
+            self.directory.mkdir(parents=True, exist_ok=True)
+
+    # ---------------------------------------------------------------- size
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self._episodes)
+
+    @property
+    def num_steps(self) -> int:
+        """Sum of the lengths of the stored episodes."""
+        return self._num_steps
+
+    def __len__(self) -> int:
+        return len(self._episodes)
+
+    @property
+    def episode_indices(self) -> list[int]:
+        """File indices of the stored episodes, oldest first."""
+        return [episode.index for episode in self._episodes]
+
+    @property
+    def next_index(self) -> int:
+        """Index the next added episode will get."""
+        return self._next_index
+
+    def __getitem__(self, position: int) -> Episode:
+        """The stored episode at `position` (0 = oldest), as read-only arrays."""
+        return dict(self._episodes[position].arrays)
+
+    # ---------------------------------------------------------------- adding
+
+    def add(self, episode: Mapping[str, np.ndarray]) -> int:
+        """Stores one episode (and writes its file); returns its index. Evicts the oldest beyond capacity."""
+        arrays, length = self._validate(episode, source="episode")
+        index = self._next_index
+        if self.directory is not None:
+            _write_episode_atomically(self.directory / episode_file_name(index, length), arrays)
+        self._store(_StoredEpisode(index, length, arrays))
+        self._next_index = index + 1
+        self._evict_beyond_capacity()
+        return index
+
+    def _store(self, stored: _StoredEpisode) -> None:
+        for array in stored.arrays.values():
+            array.flags.writeable = False
+        self._episodes.append(stored)
+        self._num_steps += stored.length
+
+    def _evict_beyond_capacity(self) -> None:
+        num_evicted = 0
+        while self._num_steps > self.capacity_steps and len(self._episodes) - num_evicted > 1:
+            evicted = self._episodes[num_evicted]
+            self._num_steps -= evicted.length
+            num_evicted += 1
+            if self.directory is not None:
+                (self.directory / episode_file_name(evicted.index, evicted.length)).unlink(missing_ok=True)
+        del self._episodes[:num_evicted]
+
+    def _validate(self, episode: Mapping[str, np.ndarray], source: str) -> tuple[Episode, int]:
+        """Checks one episode against the first stored one; returns its arrays (copied) and length."""
+        if not isinstance(episode, Mapping) or not episode:
+            raise ValueError(f"{source}: an episode must be a non-empty dict of arrays, got {type(episode).__name__}")
+        if MASK_KEY in episode:
+            raise ValueError(f"{source}: key {MASK_KEY!r} is reserved (sampling adds it)")
+        arrays = {str(key): np.array(value) for key, value in episode.items()}  # copies
+
+        lengths = {key: (array.shape[0] if array.ndim else None) for key, array in arrays.items()}
+        if any(length is None for length in lengths.values()) or len(set(lengths.values())) != 1:
+            raise ValueError(f"{source}: all arrays need the same leading length L, got lengths {lengths}")
+        length = next(iter(lengths.values()))
+        if length == 0:
+            raise ValueError(f"{source}: episodes must have at least one step")
+
+        if self._fields is None:
+            fields = {key: _Field(array.shape[1:], array.dtype) for key, array in arrays.items()}
+        else:
+            fields = self._fields
+            if set(arrays) != set(fields):
+                raise ValueError(
+                    f"{source}: keys {sorted(arrays)} differ from the stored episodes' keys {sorted(fields)}"
+                )
+            for key, array in arrays.items():
+                expected = fields[key]
+                if array.shape[1:] != expected.trailing_shape:
+                    raise ValueError(
+                        f"{source}: {key!r} has per-step shape {array.shape[1:]}, "
+                        f"the stored episodes have {expected.trailing_shape}"
+                    )
+                if array.dtype != expected.dtype:
+                    if not np.can_cast(array.dtype, expected.dtype, casting="same_kind"):
+                        raise ValueError(
+                            f"{source}: {key!r} has dtype {array.dtype}, the stored episodes have {expected.dtype}"
+                        )
+                    arrays[key] = array.astype(expected.dtype)
+
+        for key, array in arrays.items():
+            if np.issubdtype(array.dtype, np.inexact) and not np.all(np.isfinite(array)):
+                bad_steps = np.unique(np.nonzero(~np.isfinite(array))[0])
+                raise ValueError(
+                    f"{source}: {key!r} holds NaN or infinite values at steps {bad_steps[:10].tolist()}; "
+                    f"check the environment / wrapper that produced it"
+                )
+        self._fields = fields
+        return arrays, length
+
+    # ---------------------------------------------------------------- loading
+
+    @classmethod
+    def load(cls, directory: str | Path, capacity_steps: int = 1_000_000) -> MetaEpisodeReplay:
+        """Rebuilds a replay from the episode files in `directory`, in index order; new adds continue the numbering.
+
+        Only the newest episodes that fit `capacity_steps` are loaded; older files are left on disk untouched.
+        Temporary files from an interrupted write are skipped with a warning.
+        """
+        directory = Path(directory)
+        if not directory.is_dir():
+            raise FileNotFoundError(f"replay directory {directory} does not exist; nothing to resume from")
+        for leftover in sorted(directory.glob(f"*{_TEMP_SUFFIX}")):
+            warnings.warn(f"skipping temporary replay file {leftover} (an interrupted write)", stacklevel=2)
+
+        files = _list_episode_files(directory)  # [(index, length, path)] sorted by index
+        # Keep the newest files that fit, by the lengths in their names (checked against the data below).
+        first_kept, kept_steps = len(files), 0
+        while first_kept > 0 and (kept_steps + files[first_kept - 1][1] <= capacity_steps or first_kept == len(files)):
+            first_kept -= 1
+            kept_steps += files[first_kept][1]
+        if first_kept > 0:
+            warnings.warn(
+                f"{first_kept} older episode files in {directory} exceed capacity_steps={capacity_steps} "
+                f"and are not loaded (left on disk)",
+                stacklevel=2,
+            )
+
+        replay = cls(None, capacity_steps)
+        replay.directory = directory  # set after construction: the constructor refuses non-empty directories
+        replay._next_index = files[-1][0] + 1 if files else 0
+        for index, length, path in files[first_kept:]:
+            arrays = _read_episode_file(path)
+            try:
+                arrays, actual_length = replay._validate(arrays, source=f"replay file {path}")
+            except ValueError as error:
+                raise ReplayFileError(str(error)) from error
+            if actual_length != length:
+                raise ReplayFileError(
+                    f"replay file {path}: its name says length {length} but it holds {actual_length} steps; "
+                    f"move the file out of {directory} and resume again"
+                )
+            replay._store(_StoredEpisode(index, length, arrays))
+        return replay
+
+    # ---------------------------------------------------------------- sampling
+
+    def _empty_batch(self, batch_size: int, length: int) -> Episode:
+        assert self._fields is not None
+        batch = {
+            key: np.zeros((batch_size, length, *field.trailing_shape), field.dtype)
+            for key, field in self._fields.items()
+        }
+        batch[MASK_KEY] = np.zeros((batch_size, length), np.float32)
+        return batch
+
+    def _check_can_sample(self, batch_size: int, length: int) -> None:
+        if not self._episodes:
+            raise ValueError("cannot sample from an empty replay: collect at least one episode first")
+        if batch_size <= 0 or length <= 0:
+            raise ValueError(f"batch_size and length must be positive, got {batch_size} and {length}")
+
+    def sample_full(self, rng: np.random.Generator, batch_size: int, length: int) -> Episode:
+        """B episodes uniformly (with replacement), each from its first step, cut / zero-padded to `length`.
+
+        Returns arrays `[B, length, ...]` for every key, plus `mask f32[B, length]`.
+        """
+        self._check_can_sample(batch_size, length)
+        chosen = rng.integers(0, len(self._episodes), size=batch_size)  # [B]
+        return self._gather(chosen, np.zeros(batch_size, np.int64), length)
+
+    def sample_chunks(self, rng: np.random.Generator, batch_size: int, length: int) -> Episode:
+        """B windows of `length` steps: an episode uniformly, then a uniform start keeping the window inside it.
+
+        Episodes shorter than `length` are taken from their start and zero-padded (see `mask`).
+        """
+        self._check_can_sample(batch_size, length)
+        chosen = rng.integers(0, len(self._episodes), size=batch_size)  # [B]
+        episode_lengths = np.array([self._episodes[i].length for i in chosen])  # [B]
+        starts = rng.integers(0, np.maximum(episode_lengths - length, 0) + 1)  # [B], each in [0, L - length]
+        batch = self._gather(chosen, starts, length)
+        if "is_first" in batch:
+            # The world model starts each chunk from its initial recurrent state, so the chunk's first step
+            # must be marked as a start; otherwise the model would treat the fresh state as a continuation.
+            batch["is_first"][:, 0] = True
+        return batch
+
+    def _gather(self, chosen: np.ndarray, starts: np.ndarray, length: int) -> Episode:
+        batch = self._empty_batch(len(chosen), length)
+        for row, (position, start) in enumerate(zip(chosen, starts, strict=True)):
+            stored = self._episodes[position]
+            stop = min(start + length, stored.length)
+            for key, array in stored.arrays.items():
+                batch[key][row, : stop - start] = array[start:stop]
+            batch[MASK_KEY][row, : stop - start] = 1.0
+        return batch
+
+
+# -------------------------------------------------------------------- files
+
+
+def _list_episode_files(directory: Path) -> list[tuple[int, int, Path]]:
+    """Episode files in `directory` as (index, length, path), sorted by index; other files are ignored."""
+    files = []
+    for path in directory.iterdir():
+        match = _EPISODE_FILE.match(path.name)
+        if match and path.is_file():
+            files.append((int(match["index"]), int(match["length"]), path))
+    files.sort()
+    return files
+
+
+def _write_episode_atomically(path: Path, arrays: Episode) -> None:
+    temporary = path.with_name(f".{path.name}.{os.getpid()}{_TEMP_SUFFIX}")
+    try:
+        with open(temporary, "wb") as file:
+            np.savez(file, **arrays)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
+
+
+def _read_episode_file(path: Path) -> Episode:
+    try:
+        with np.load(path, allow_pickle=False) as contents:
+            return {key: contents[key] for key in contents.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as error:
+        raise ReplayFileError(
+            f"cannot read replay file {path} ({type(error).__name__}: {error}); it may be truncated or corrupt. "
+            f"Move it out of {path.parent} and resume again, or start a new run"
+        ) from error
