@@ -135,10 +135,12 @@ def resolve_episode_lengths(env: gymnasium.Env, sub_episode_length: int | None, 
             try:
                 given = env.get_wrapper_attr(name)
             except AttributeError:
-                raise ValueError(
-                    f"{type(env.unwrapped).__name__} does not say its {name}: pass {name}=... "
-                    f"(to make_vector / MetaEpisode) or give the environment an attribute `{name}`"
-                ) from None
+                given = None
+        if given is None:
+            raise ValueError(
+                f"{type(env.unwrapped).__name__} does not say its {name}: pass {name}=... "
+                f"(to make_vector / MetaEpisode) or give the environment an attribute `{name}`"
+            )
         if int(given) < 1:
             raise ValueError(f"{name} must be >= 1, got {given}")
         resolved[name] = int(given)

@@ -86,7 +86,7 @@ def make_functional(env_id: str, **kwargs: Any) -> FunctionalEnv | None:
 
 def _creator_accepts(env_id: str, name: str) -> bool:
     """Whether the Gymnasium id's constructor takes keyword ``name`` (directly or through **kwargs)."""
-    creator = gymnasium.spec(env_id).entry_point
+    creator = gymnasium.spec(env_id.rpartition(":")[2]).entry_point  # 'module:Env-v0' was imported already
     if isinstance(creator, str):
         creator = gymnasium.envs.registration.load_env_creator(creator)
     try:

@@ -191,47 +191,64 @@ class FunctionalVectorEnv(VectorMetaEnv):
 
     # -- pure parts ---------------------------------------------------------------------------
 
-    def _reset_impl(self, key_data, tasks, use_given_tasks, queue, queue_len) -> tuple[_Carry, jax.Array]:
-        keys, task_keys, reset_keys = _split_each(jax.random.wrap_key_data(key_data), 3)
+    # Randomness: each env carries an "episode key" fixed for its meta-episode. The transition at meta time t
+    # uses fold_in(episode_key, t) (dead code, so free, for deterministic envs such as PRN); a reset uses
+    # split(fold_in(episode_key, H), 3) = (next episode key, task key, reset key). t < H, so the two never
+    # collide. Splitting every key on every step would cost more than the whole PRN step at small N.
+
+    def _fresh_episodes(self, episode_keys, tasks, use_given):
+        """New meta-episodes for all envs: (next key_data, meta_state, obs f32[N, D], tasks).
+
+        ``use_given`` (bool, scalar or [N]) picks ``tasks`` over freshly sampled ones.
+        """
+        horizon = jnp.full(self.num_envs, self.meta_episode_length, jnp.uint32)
+        reset_base = jax.vmap(jax.random.fold_in)(episode_keys, horizon)
+        next_keys, task_keys, reset_keys = _split_each(reset_base, 3)
         sampled = jax.vmap(self.meta_fn.env.sample_task)(task_keys)
-        tasks = jax.tree_util.tree_map(lambda given, new: jnp.where(use_given_tasks, given, new), tasks, sampled)
-        meta_state, obs = jax.vmap(self.meta_fn.reset)(reset_keys, tasks)  # obs: f32[N, D]
+        tasks = _select(jnp.broadcast_to(use_given, (self.num_envs,)), tasks, sampled)
+        meta_state, obs = jax.vmap(self.meta_fn.reset)(reset_keys, tasks)
+        return jax.random.key_data(next_keys), meta_state, obs
+
+    def _reset_impl(self, key_data, tasks, use_given_tasks, queue, queue_len) -> tuple[_Carry, jax.Array]:
+        key_data, meta_state, obs = self._fresh_episodes(jax.random.wrap_key_data(key_data), tasks, use_given_tasks)
         needs_reset = jnp.zeros(self.num_envs, bool)
-        key_data = jax.random.key_data(keys)
         return _Carry(key_data, meta_state, needs_reset, queue, queue_len, jnp.array(0, jnp.int32)), obs
 
     def _step_impl(self, carry: _Carry, actions) -> tuple[_Carry, StepBatch]:
-        keys, task_keys, reset_keys, step_keys = _split_each(jax.random.wrap_key_data(carry.key_data), 4)
+        episode_keys = jax.random.wrap_key_data(carry.key_data)
         needs = carry.needs_reset  # bool[N]
-
-        # tasks for the envs that reset now: queue first (in env order), then the sampler
-        rank = jnp.cumsum(needs) - 1  # int[N]: order among resetting envs
-        queue_index = carry.queue_pos + rank
-        from_queue = needs & (queue_index < carry.queue_len)
-        queue_size = jax.tree_util.tree_leaves(carry.queue)[0].shape[0]
-        queued = jax.tree_util.tree_map(lambda q: q[jnp.clip(queue_index, 0, queue_size - 1)], carry.queue)
-        sampled = jax.vmap(self.meta_fn.env.sample_task)(task_keys)
-        new_tasks = _select(from_queue, queued, sampled)
-        reset_state, reset_obs = jax.vmap(self.meta_fn.reset)(reset_keys, new_tasks)
-
+        step_keys = jax.vmap(jax.random.fold_in)(episode_keys, carry.meta_state.t.astype(jnp.uint32))
         moved = jax.vmap(self.meta_fn.transition)(step_keys, carry.meta_state, actions)
-        meta_state = _select(needs, reset_state, moved.meta_state)
+
+        def with_resets(_):
+            # tasks for the envs that reset now: queue first (in env order), then the sampler
+            rank = jnp.cumsum(needs) - 1  # int[N]: order among resetting envs
+            queue_index = carry.queue_pos + rank
+            from_queue = needs & (queue_index < carry.queue_len)
+            queue_size = jax.tree_util.tree_leaves(carry.queue)[0].shape[0]
+            queued = jax.tree_util.tree_map(lambda q: q[jnp.clip(queue_index, 0, queue_size - 1)], carry.queue)
+            key_data, reset_state, reset_obs = self._fresh_episodes(episode_keys, queued, from_queue)
+            return (
+                _select(needs, key_data, carry.key_data),
+                _select(needs, reset_state, moved.meta_state),
+                jnp.where(needs[:, None], reset_obs, moved.obs),
+                carry.queue_pos + jnp.sum(from_queue, dtype=jnp.int32),
+            )
+
+        def without_resets(_):
+            return carry.key_data, moved.meta_state, moved.obs, carry.queue_pos
+
+        # a real branch (not vmapped): task sampling and resets run only on the rare steps that need them
+        key_data, meta_state, obs, queue_pos = jax.lax.cond(jnp.any(needs), with_resets, without_resets, None)
         batch = StepBatch(
-            obs=jnp.where(needs[:, None], reset_obs, moved.obs),
+            obs=obs,
             reward=jnp.where(needs, 0.0, moved.reward).astype(jnp.float32),
             is_first=needs,
             is_last=~needs & moved.is_last,
             is_terminal=~needs & moved.is_last & moved.terminated,
             sub_episode=meta_state.sub_episode,
         )
-        carry = _Carry(
-            key_data=jax.random.key_data(keys),
-            meta_state=meta_state,
-            needs_reset=batch.is_last,
-            queue=carry.queue,
-            queue_len=carry.queue_len,
-            queue_pos=carry.queue_pos + jnp.sum(from_queue, dtype=jnp.int32),
-        )
+        carry = _Carry(key_data, meta_state, batch.is_last, carry.queue, carry.queue_len, queue_pos)
         return carry, batch
 
     def _functions(self, queue_size: int) -> tuple[_TreePacker, Callable, Callable]:

@@ -1,0 +1,172 @@
+"""Command line: `mamba-rl train | eval | envs | bench`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from mamba_rl.config import PRESETS, ConfigError, describe_fields, make_config, parse_overrides
+
+EPILOG_TRAIN = """examples:
+  mamba-rl train --env PRN --preset mamba --steps 100000 --logdir runs/prn
+  mamba-rl train --env PRN --preset dreamer-tune --set batch_size=8 --set env_kwargs.goal_radius=0.5
+  mamba-rl train --logdir runs/prn --resume --steps 200000     # continue a stopped run
+  mamba-rl train --help-config                                 # every config field with its meaning
+"""
+
+
+def _train(args: argparse.Namespace) -> int:
+    from mamba_rl.train import TrainingDiverged, train
+
+    if args.help_config:
+        print(describe_fields())
+        return 0
+    if args.logdir is None:
+        raise SystemExit("mamba-rl train: --logdir DIR is required (where the run is written)")
+    overrides = parse_overrides(args.set or [])
+    for name in ("steps", "seed"):
+        if getattr(args, name) is not None:
+            overrides[name] = getattr(args, name)
+    config = make_config(args.preset, args.env, overrides)
+    if args.resume and not (Path(args.logdir) / "config.json").exists():
+        raise SystemExit(f"mamba-rl train --resume: {args.logdir} holds no run to resume (no config.json)")
+    try:
+        summary = train(config, args.logdir, resume=args.resume, progress=not args.no_progress)
+    except TrainingDiverged as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 3
+    _print_summary(summary, f"final evaluation ({summary['episodes']} held-out tasks)")
+    print(f"run written to {args.logdir}")
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from mamba_rl.evaluate import HELD_OUT_SEED, evaluate_policy, load_policy
+
+    policy = load_policy(args.run_dir, args.checkpoint)
+    result = evaluate_policy(policy, args.episodes, HELD_OUT_SEED if args.seed is None else args.seed)
+    summary = result.summary()
+    _print_summary(summary, f"{args.run_dir} [{args.checkpoint}] on {args.episodes} held-out tasks")
+    out = Path(args.output) if args.output else Path(args.run_dir) / f"eval_{args.checkpoint}.json"
+    out.write_text(json.dumps({"checkpoint": args.checkpoint, "seed": args.seed, **summary,
+                               "returns": result.returns.tolist()}, indent=2))
+    print(f"written to {out}")
+    return 0
+
+
+def _print_summary(summary: dict, title: str) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    table.add_column("return")
+    table.add_column("mean", justify="right")
+    table.add_column("std", justify="right")
+    table.add_row("total", f"{summary['return_mean']:.2f}", f"{summary['return_std']:.2f}")
+    k = 1
+    while f"sub{k}_mean" in summary:
+        table.add_row(f"sub-episode {k}", f"{summary[f'sub{k}_mean']:.2f}", f"{summary[f'sub{k}_std']:.2f}")
+        k += 1
+    Console().print(table)
+
+
+def _envs(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    from mamba_rl.envs.registry import list_envs
+
+    rows = list_envs()
+    if args.json:
+        print(json.dumps(rows, indent=2, default=str))
+        return 0
+    table = Table(title="mamba-rl environments")
+    for column in ("id", "alias", "observation", "action", "T x K", "description"):
+        table.add_column(column)
+    for row in rows:
+        table.add_row(row["id"], row.get("alias", ""), str(row["observation_space"]), str(row["action_space"]),
+                      f"{row['T']} x {row['K']}", row.get("description", ""))
+    Console().print(table)
+    print("Any registered Gymnasium id whose env implements sample_task(rng) / set_task(task) works too.")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from mamba_rl.bench import run_throughput
+
+    run_throughput(Path(args.output), repeats=args.repeats, overrides=parse_overrides(args.set or []))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="mamba-rl", description="Model-based meta-RL: MAMBA and baselines.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train an agent on a meta-RL environment", epilog=EPILOG_TRAIN,
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description="Train MAMBA or a Dreamer baseline; writes config, replay, checkpoints, "
+                                   "metrics.jsonl and TensorBoard events to --logdir, then prints the final "
+                                   "held-out evaluation.")
+    t.add_argument("--env", default="PRN", help="environment id (see `mamba-rl envs`; default PRN)")
+    t.add_argument("--preset", default="mamba", help=f"one of: {', '.join(PRESETS)} (default mamba)")
+    t.add_argument("--steps", type=_int, default=None, help="real environment steps (default 100000)")
+    t.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
+    t.add_argument("--logdir", default=None, help="run directory to write (required)")
+    t.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a config field, repeatable (see --help-config); env_kwargs.NAME=VALUE "
+                        "passes a constructor argument to the environment")
+    t.add_argument("--resume", action="store_true",
+                   help="continue the run in --logdir from its latest checkpoint and replay (its saved config "
+                        "is kept; --steps may extend it)")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar (for logs and CI)")
+    t.add_argument("--help-config", action="store_true", help="list every config field and exit")
+    t.set_defaults(func=_train)
+
+    e = sub.add_parser("eval", help="evaluate a trained run on held-out tasks",
+                       description="Evaluate a run's checkpoint on held-out tasks (deterministic policy) and print"
+                                   " mean +- std of the total and per-sub-episode returns; writes a JSON file.")
+    e.add_argument("run_dir", help="a run directory written by `mamba-rl train`")
+    e.add_argument("--checkpoint", choices=("best", "latest"), default="best", help="which checkpoint (best)")
+    e.add_argument("--episodes", type=_int, default=1000, help="held-out tasks, one meta-episode each (1000)")
+    e.add_argument("--seed", type=int, default=None,
+                   help="seed of the held-out task set (default: the fixed set used during training)")
+    e.add_argument("--output", default=None, help="JSON file to write (default RUN_DIR/eval_CHECKPOINT.json)")
+    e.set_defaults(func=_eval)
+
+    v = sub.add_parser("envs", help="list the environments", description="List environment ids with their "
+                       "observation and action spaces and sub-episode length x count (T x K).")
+    v.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    v.set_defaults(func=_envs)
+
+    b = sub.add_parser("bench", help="throughput benchmark (update time, collection speed, act latency)",
+                       description="Measure seconds per training update on the PRN config, env steps/s while "
+                                   "collecting with 10 envs, and act latency; writes JSON and a PNG.")
+    b.add_argument("--output", default="results/throughput", help="output directory (results/throughput)")
+    b.add_argument("--repeats", type=int, default=10, help="timed repeats per measurement (10)")
+    b.add_argument("--set", action="append", metavar="KEY=VALUE", help="config override, repeatable")
+    b.set_defaults(func=_bench)
+    return parser
+
+
+def _int(text: str) -> int:
+    try:
+        return int(float(text)) if "e" in text.lower() else int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer (e.g. 100000 or 1e5), got {text!r}") from None
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from mamba_rl.checkpoint import CheckpointError
+
+    try:
+        return args.func(args)
+    except (ConfigError, CheckpointError, FileNotFoundError, FileExistsError, ValueError, TypeError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

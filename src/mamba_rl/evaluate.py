@@ -1,0 +1,145 @@
+"""Evaluation on held-out task sets: total and per-sub-episode returns; loading a run directory into a policy."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mamba_rl.checkpoint import Checkpointer, CheckpointError
+from mamba_rl.config import Config, config_from_dict
+from mamba_rl.dreamer.agent import DreamerAgent, PolicyCarry, TrainState
+from mamba_rl.envs.registry import make_vector
+from mamba_rl.envs.vector import VectorMetaEnv
+
+HELD_OUT_SEED = 1_000_003  # fixed across runs so that every run is scored on the same tasks
+EVAL_BATCH = 100  # meta-episodes evaluated side by side
+
+
+def make_env(config: Config, num_envs: int, seed: int) -> VectorMetaEnv:
+    return make_vector(config.env_id, num_envs, seed, reward_in_obs=config.reward_in_obs,
+                       time_in_obs=config.time_in_obs, **config.env_kwargs)
+
+
+@dataclass
+class EvalResult:
+    returns: np.ndarray  # [n] total return of each meta-episode
+    sub_returns: np.ndarray  # [n, K] return of each sub-episode
+
+    def summary(self) -> dict[str, Any]:
+        out = {"episodes": int(len(self.returns)), "return_mean": float(self.returns.mean()),
+               "return_std": float(self.returns.std())}
+        for k in range(self.sub_returns.shape[1]):
+            out[f"sub{k + 1}_mean"] = float(self.sub_returns[:, k].mean())
+            out[f"sub{k + 1}_std"] = float(self.sub_returns[:, k].std())
+        return out
+
+
+def run_meta_episodes(env: VectorMetaEnv, tasks: list, policy_step: Callable, carry: Any) -> EvalResult:
+    """Run one meta-episode per task (len(tasks) <= env.num_envs) and record rewards by sub-episode.
+
+    policy_step(carry, obs [N, D], is_first [N]) -> (actions, carry).
+    """
+    n = len(tasks)
+    obs = env.reset(tasks=tasks + tasks[: env.num_envs - n])  # pad with repeats when the last chunk is short
+    is_first = np.ones(env.num_envs, bool)
+    sub = np.zeros(env.num_envs, np.int64)
+    done = np.zeros(env.num_envs, bool)
+    sub_returns = np.zeros((env.num_envs, env.num_sub_episodes))
+    while not done[:n].all():
+        actions, carry = policy_step(carry, obs, is_first)
+        step = env.step(actions)
+        live = ~done & ~step.is_first
+        np.add.at(sub_returns, (np.flatnonzero(live), sub[live]), step.reward[live])
+        done |= step.is_last
+        sub = np.where(live, step.sub_episode, sub)
+        obs, is_first = step.obs, step.is_first
+    return EvalResult(sub_returns[:n].sum(-1), sub_returns[:n])
+
+
+class Policy:
+    """A trained agent with its recurrent state: `act(obs, is_first) -> actions` for N environments."""
+
+    def __init__(self, agent: DreamerAgent, state: TrainState, seed: int = 0, explore: bool = False):
+        self.agent, self.state, self.explore = agent, state, explore
+        self.key = jax.random.PRNGKey(seed)
+        self.carry: PolicyCarry | None = None
+
+    @property
+    def config(self) -> Config:
+        return self.agent.config
+
+    def reset(self, num_envs: int) -> None:
+        self.carry = self.agent.init_carry(num_envs)
+
+    def step(self, carry: PolicyCarry, obs: np.ndarray, is_first: np.ndarray):
+        """Pure-ish step for `run_meta_episodes`: returns numpy actions (indices for discrete envs)."""
+        self.key, key = jax.random.split(self.key)
+        actions, carry = self.agent.act(self.state.world_model, self.state.actor, carry, jnp.asarray(obs),
+                                        jnp.asarray(is_first), key, explore=self.explore)
+        actions = np.asarray(actions)
+        return (actions.argmax(-1) if self.agent.discrete else actions), carry
+
+    def act(self, obs: np.ndarray, is_first: np.ndarray) -> np.ndarray:
+        """obs f32[N, D] (augmented as the env gives it), is_first bool[N] -> actions."""
+        obs = np.asarray(obs, np.float32)
+        if obs.ndim != 2 or obs.shape[1] != self.agent.obs_dim:
+            raise ValueError(f"expected observations of shape (N, {self.agent.obs_dim}), got {obs.shape}")
+        if self.carry is None or self.carry.deter.shape[0] != obs.shape[0]:
+            self.reset(obs.shape[0])
+        actions, self.carry = self.step(self.carry, obs, np.asarray(is_first, bool))
+        return actions
+
+
+def evaluate_policy(policy: Policy, episodes: int = 1000, seed: int = HELD_OUT_SEED,
+                    batch: int = EVAL_BATCH) -> EvalResult:
+    """Mean behaviour over `episodes` held-out tasks drawn from `seed` (the same seed, the same tasks)."""
+    config = policy.config
+    num_envs = min(batch, episodes)
+    env = make_env(config, num_envs, seed)
+    tasks = env.sample_tasks(episodes, seed)
+    results = []
+    for start in range(0, episodes, num_envs):
+        chunk = tasks[start:start + num_envs]
+        results.append(run_meta_episodes(env, chunk, policy.step, policy.agent.init_carry(num_envs)))
+    env.close()
+    return EvalResult(np.concatenate([r.returns for r in results]),
+                      np.concatenate([r.sub_returns for r in results]))
+
+
+def read_run_config(run_dir: str | Path) -> Config:
+    path = Path(run_dir) / "config.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{run_dir} is not a mamba-rl run directory (no config.json); pass the --logdir "
+                                f"of a `mamba-rl train` run")
+    return config_from_dict(json.loads(path.read_text()))
+
+
+def build_agent(config: Config) -> DreamerAgent:
+    probe = make_env(config, 1, 0)
+    agent = DreamerAgent(config, probe.obs_dim, probe.action_dim, probe.discrete)
+    probe.close()
+    return agent
+
+
+def load_policy(run_dir: str | Path, checkpoint: str = "best", seed: int = 0) -> Policy:
+    """Load a run directory into a `Policy` (deterministic actions: the actor's mode)."""
+    if checkpoint not in ("best", "latest"):
+        raise ValueError(f"checkpoint must be 'best' or 'latest', got {checkpoint!r}")
+    config = read_run_config(run_dir)
+    agent = build_agent(config)
+    checkpointer = Checkpointer(Path(run_dir) / "checkpoints")
+    try:
+        state, _ = checkpointer.restore(checkpoint, agent.init_state())
+    finally:
+        checkpointer.close()
+    return Policy(agent, state, seed=seed)
+
+
+__all__ = ["EvalResult", "Policy", "evaluate_policy", "load_policy", "run_meta_episodes", "CheckpointError",
+           "HELD_OUT_SEED"]

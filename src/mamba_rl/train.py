@@ -1,0 +1,330 @@
+"""The training loop: collect -> store -> update -> evaluate -> checkpoint -> log, resumable.
+
+Run directory layout:
+    config.json          the full config (a resumed run reads it back)
+    replay/              one .npz per finished meta-episode, written as the replay fills
+    checkpoints/         Orbax checkpoints `latest` and `best` (agent state + counters)
+    metrics.jsonl, tb/   training and evaluation metrics (JSON lines, TensorBoard)
+    eval_final.json      the evaluation at the end of training
+
+Step counting: `env_steps` counts real environment transitions (the auto-reset steps that only return a first
+observation are not counted). Updates follow the reference `train_ratio` r: after S real steps the agent has
+done r * S / K updates (K sub-episodes), on top of `pretrain_updates` after the random prefill.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mamba_rl.checkpoint import Checkpointer, CheckpointError
+from mamba_rl.config import Config
+from mamba_rl.dreamer.agent import DreamerAgent, TrainState
+from mamba_rl.dreamer.world_model import Batch
+from mamba_rl.evaluate import HELD_OUT_SEED, EvalResult, Policy, evaluate_policy, make_env, read_run_config
+from mamba_rl.logger import RunLogger
+from mamba_rl.replay import MetaEpisodeReplay
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss became NaN or infinite; the last good checkpoint is left untouched."""
+
+
+def wm_horizon(config: Config, env_steps: int, full_length: int) -> int:
+    """World-model horizon H' (MAMBA change 3): linear from initial_wm_horizon to the full meta-episode over
+    wm_horizon_steps env steps, rounded up to a multiple of horizon_bucket (so each length compiles once)."""
+    if config.wm_horizon_steps == 0:
+        return full_length
+    fraction = min(1.0, env_steps / config.wm_horizon_steps)
+    length = config.initial_wm_horizon + fraction * (full_length - config.initial_wm_horizon)
+    length = int(math.ceil(length / config.horizon_bucket) * config.horizon_bucket)
+    return int(min(max(length, 2), full_length))
+
+
+def updates_due(config: Config, env_steps: int, num_sub_episodes: int) -> int:
+    """Total updates owed after `env_steps` real steps (pretraining excluded)."""
+    return int(config.train_ratio * env_steps / num_sub_episodes)
+
+
+class _EpisodeBuilder:
+    """Accumulates per-env rows until a meta-episode ends."""
+
+    def __init__(self, num_envs: int):
+        self.rows: list[list[dict[str, np.ndarray]]] = [[] for _ in range(num_envs)]
+
+    def start(self, i: int, obs: np.ndarray, action_dim: int) -> None:
+        self.rows[i] = [dict(obs=obs, action=np.zeros(action_dim, np.float32), reward=np.float32(0.0),
+                             is_first=True, is_last=False, is_terminal=False)]
+
+    def append(self, i: int, obs, action, reward, is_last, is_terminal) -> dict[str, np.ndarray] | None:
+        self.rows[i].append(dict(obs=obs, action=action, reward=np.float32(reward), is_first=False,
+                                 is_last=bool(is_last), is_terminal=bool(is_terminal)))
+        if not is_last:
+            return None
+        rows, self.rows[i] = self.rows[i], []
+        episode = {key: np.stack([r[key] for r in rows]) for key in rows[0]}
+        episode["obs"] = episode["obs"].astype(np.float32)
+        episode["action"] = episode["action"].astype(np.float32)
+        episode["reward"] = episode["reward"].astype(np.float32)
+        return episode
+
+
+class Trainer:
+    """The one stateful object: owns the env, the replay, the agent state and the run directory."""
+
+    def __init__(self, config: Config, run_dir: str | Path, resume: bool = False, progress: bool = True):
+        self.run_dir = Path(run_dir)
+        self.progress = progress
+        if resume:
+            saved = read_run_config(self.run_dir)
+            config = saved if config is None else _resumed_config(saved, config)
+        elif (self.run_dir / "config.json").exists():
+            raise FileExistsError(f"{self.run_dir} already holds a run; pass --resume to continue it or choose "
+                                  f"another --logdir")
+        self.config = config
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.env = make_env(config, config.num_envs, config.seed)
+        self.full_length = self.env.meta_episode_length + 1  # H actions, H + 1 observations
+        self.agent = DreamerAgent(config, self.env.obs_dim, self.env.action_dim, self.env.discrete)
+        self.checkpointer = Checkpointer(self.run_dir / "checkpoints")
+        self.env_steps = 0
+        self.updates = 0
+        self.best_return = -math.inf
+        self.last_eval: float | None = None
+        if resume:
+            self._resume()
+        else:
+            (self.run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
+            self.replay = MetaEpisodeReplay(self.run_dir / "replay", config.replay_capacity)
+            self.state = self.agent.init_state()
+        # Keys and numpy generators derive from (seed, how far the run got), so a resumed run is seeded anew
+        # deterministically rather than replaying the random numbers it already used.
+        self.key = jax.random.fold_in(jax.random.PRNGKey(config.seed), self.updates)
+        self.rng = np.random.default_rng([config.seed, self.updates, self.env_steps])
+        self.logger = RunLogger(self.run_dir, use_tensorboard=config.tensorboard)
+
+    # ----- resume -----
+    def _resume(self) -> None:
+        if not self.checkpointer.exists("latest"):
+            raise CheckpointError(f"cannot resume {self.run_dir}: no 'latest' checkpoint in "
+                                  f"{self.run_dir / 'checkpoints'} (the run stopped before its first checkpoint;"
+                                  f" start it anew in another --logdir)")
+        self.state, meta = self.checkpointer.restore("latest", self.agent.init_state())
+        self.replay = MetaEpisodeReplay.load(self.run_dir / "replay", self.config.replay_capacity)
+        # Episodes finished after the checkpoint are in the replay too; count their steps.
+        later = [self.replay[i] for i, index in enumerate(self.replay.episode_indices)
+                 if index >= meta["replay_next_index"]]
+        self.env_steps = int(meta["env_steps"]) + sum(len(ep["reward"]) - 1 for ep in later)
+        self.updates = int(meta["updates"])
+        self.best_return = float(meta["best_return"]) if meta.get("best_return") is not None else -math.inf
+        self.last_eval = meta.get("last_eval")
+
+    # ----- pieces -----
+    def _next_key(self) -> jax.Array:
+        self.key, key = jax.random.split(self.key)
+        return key
+
+    def _sample_batch(self) -> Batch:
+        c = self.config
+        if c.sampling == "full":
+            length = wm_horizon(c, self.env_steps, self.full_length)
+            data = self.replay.sample_full(self.rng, c.batch_size, length)
+        else:
+            data = self.replay.sample_chunks(self.rng, c.batch_size, c.chunk_length)
+        return Batch(obs=jnp.asarray(data["obs"]), action=jnp.asarray(data["action"]),
+                     reward=jnp.asarray(data["reward"]), is_first=jnp.asarray(data["is_first"]),
+                     is_terminal=jnp.asarray(data["is_terminal"]), mask=jnp.asarray(data["mask"]))
+
+    def _update(self, metric_sums: dict[str, list[float]]) -> None:
+        batch = self._sample_batch()
+        self.state, metrics = self.agent.train_step(self.state, batch, self._next_key())
+        metrics = jax.device_get(metrics)
+        bad = [k for k, v in metrics.items() if not np.isfinite(v)]
+        if bad:
+            latest = self.checkpointer.latest_step("latest")
+            where = (f"the last good checkpoint is {self.run_dir / 'checkpoints' / 'latest'} (env step {latest})"
+                     if latest is not None else "no checkpoint had been saved yet")
+            raise TrainingDiverged(f"non-finite loss at update {self.updates + 1} ({', '.join(bad)}); stopping. "
+                                   f"{where}; try a lower learning rate (model_lr / actor_lr / critic_lr)")
+        self.updates += 1
+        for k, v in metrics.items():
+            metric_sums[k].append(float(v))
+
+    def _metadata(self) -> dict[str, Any]:
+        return {"env_steps": self.env_steps, "updates": self.updates,
+                "best_return": None if not math.isfinite(self.best_return) else self.best_return,
+                "last_eval": self.last_eval, "replay_next_index": self.replay.next_index,
+                "config": self.config.to_dict()}
+
+    def save(self, name: str) -> None:
+        self.checkpointer.save(name, self.env_steps, self.state, self._metadata())
+
+    def evaluate(self, episodes: int | None = None, seed: int = HELD_OUT_SEED) -> EvalResult:
+        policy = Policy(self.agent, self.state, seed=self.config.seed)
+        return evaluate_policy(policy, episodes or self.config.eval_tasks, seed)
+
+    def _evaluate_and_checkpoint(self) -> dict[str, float]:
+        summary = self.evaluate().summary()
+        self.last_eval = summary["return_mean"]
+        self.logger.log(self.env_steps, {f"eval/{k}": v for k, v in summary.items()})
+        if summary["return_mean"] > self.best_return:
+            self.best_return = summary["return_mean"]
+            self.save("best")
+        self.save("latest")
+        return summary
+
+    # ----- the loop -----
+    def train(self) -> dict[str, Any]:
+        """Train until config.steps real env steps; returns the final evaluation summary."""
+        c, env = self.config, self.env
+        builder = _EpisodeBuilder(env.num_envs)
+        obs = env.reset()
+        for i in range(env.num_envs):
+            builder.start(i, obs[i], env.action_dim)
+        is_first = np.ones(env.num_envs, bool)
+        carry = self.agent.init_carry(env.num_envs)
+        metric_sums: dict[str, list[float]] = defaultdict(list)
+        prefilled = self.replay.num_episodes >= c.prefill_episodes
+        next_eval = (self.env_steps // c.eval_every + 1) * c.eval_every
+        next_ckpt = (self.env_steps // c.checkpoint_every + 1) * c.checkpoint_every
+        next_log = (self.env_steps // c.log_every + 1) * c.log_every
+        start_time, start_steps = time.time(), self.env_steps
+        display = _Display(self, enabled=self.progress)
+        with display:
+            while self.env_steps < c.steps:
+                if prefilled:
+                    actions, carry = self.agent.act(self.state.world_model, self.state.actor, carry,
+                                                    jnp.asarray(obs), jnp.asarray(is_first), self._next_key())
+                    actions = np.asarray(actions)
+                else:
+                    actions = self._random_actions()
+                step = env.step(actions.argmax(-1) if env.discrete else actions)
+                stored_actions = actions.astype(np.float32)
+                for i in range(env.num_envs):
+                    if step.is_first[i]:
+                        builder.start(i, step.obs[i], env.action_dim)
+                        continue
+                    episode = builder.append(i, step.obs[i], stored_actions[i], step.reward[i], step.is_last[i],
+                                             step.is_terminal[i])
+                    if episode is not None:
+                        self.replay.add(episode)
+                self.env_steps += int((~step.is_first).sum())
+                obs, is_first = step.obs, step.is_first
+
+                if not prefilled and self.replay.num_episodes >= c.prefill_episodes:
+                    prefilled = True
+                    carry = self.agent.init_carry(env.num_envs)
+                    is_first = np.ones(env.num_envs, bool)  # the policy starts its own latent mid-episode
+                if prefilled:
+                    # pretrain_updates right after the prefill, then train_ratio * steps / K in total.
+                    owed = c.pretrain_updates + updates_due(c, self.env_steps, env.num_sub_episodes)
+                    while self.updates < owed:
+                        display.status("pretraining" if self.updates < c.pretrain_updates else "training")
+                        self._update(metric_sums)
+                        display.refresh()
+
+                if self.env_steps >= next_log:
+                    next_log += c.log_every
+                    elapsed = max(time.time() - start_time, 1e-9)
+                    logged = {k: float(np.mean(v)) for k, v in metric_sums.items()}
+                    logged.update({"train/updates": self.updates, "train/replay_episodes": self.replay.num_episodes,
+                                   "train/steps_per_second": (self.env_steps - start_steps) / elapsed,
+                                   "train/wm_horizon": wm_horizon(c, self.env_steps, self.full_length)})
+                    self.logger.log(self.env_steps, logged)
+                    metric_sums.clear()
+                if self.env_steps >= next_eval and prefilled:
+                    next_eval += c.eval_every
+                    display.status("evaluating")
+                    self._evaluate_and_checkpoint()
+                elif self.env_steps >= next_ckpt:
+                    self.save("latest")
+                if self.env_steps >= next_ckpt:
+                    next_ckpt += c.checkpoint_every
+                display.refresh()
+            display.status("final evaluation")
+            summary = self._evaluate_and_checkpoint()
+        (self.run_dir / "eval_final.json").write_text(json.dumps(
+            {"env_steps": self.env_steps, "updates": self.updates, **summary}, indent=2))
+        return summary
+
+    def _random_actions(self) -> np.ndarray:
+        n, a = self.env.num_envs, self.env.action_dim
+        if self.env.discrete:
+            return np.eye(a, dtype=np.float32)[self.rng.integers(0, a, n)]
+        return self.rng.uniform(-1.0, 1.0, (n, a)).astype(np.float32)
+
+    def close(self) -> None:
+        self.logger.close()
+        self.checkpointer.close()
+        self.env.close()
+
+
+def _resumed_config(saved: Config, requested: Config) -> Config:
+    """A resumed run keeps its saved config; only the step budget may grow."""
+    import dataclasses
+
+    return dataclasses.replace(saved, steps=max(saved.steps, requested.steps))
+
+
+class _Display:
+    """A rich progress bar: env steps, updates, last eval return, steps/s, ETA."""
+
+    def __init__(self, trainer: Trainer, enabled: bool):
+        self.trainer, self.enabled = trainer, enabled
+        self._progress = None
+        self._task = None
+        self._phase = "prefill"
+        self._last_refresh = 0.0
+
+    def __enter__(self):
+        if self.enabled:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+            self._progress = Progress(
+                TextColumn("[bold]{task.fields[phase]:<16}"), BarColumn(),
+                TextColumn("{task.completed:>9,.0f}/{task.total:,.0f} steps"),
+                TextColumn("upd {task.fields[updates]:>6}"), TextColumn("eval {task.fields[eval]:>8}"),
+                TextColumn("{task.fields[sps]:>7} st/s"), TimeElapsedColumn(), TimeRemainingColumn())
+            self._progress.__enter__()
+            t = self.trainer
+            self._task = self._progress.add_task("train", total=t.config.steps, completed=t.env_steps,
+                                                 phase=self._phase, updates=t.updates, eval="-", sps="-")
+            self._t0, self._s0 = time.time(), t.env_steps
+        return self
+
+    def status(self, phase: str) -> None:
+        if phase != self._phase:
+            self._phase = phase
+            self.refresh(force=True)
+
+    def refresh(self, force: bool = False) -> None:
+        if self._progress is None or (not force and time.time() - self._last_refresh < 0.5):
+            return
+        self._last_refresh = time.time()
+        t = self.trainer
+        sps = (t.env_steps - self._s0) / max(time.time() - self._t0, 1e-9)
+        self._progress.update(self._task, completed=min(t.env_steps, t.config.steps), phase=self._phase,
+                              updates=t.updates, sps=f"{sps:,.0f}",
+                              eval="-" if t.last_eval is None else f"{t.last_eval:.1f}")
+
+    def __exit__(self, *exc):
+        if self._progress is not None:
+            self.refresh(force=True)
+            self._progress.__exit__(*exc)
+
+
+def train(config: Config, run_dir: str | Path, resume: bool = False, progress: bool = True) -> dict[str, Any]:
+    """Train `config` into `run_dir` (or continue it with resume=True); returns the final evaluation."""
+    trainer = Trainer(config, run_dir, resume=resume, progress=progress)
+    try:
+        return trainer.train()
+    finally:
+        trainer.close()
