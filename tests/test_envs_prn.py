@@ -117,6 +117,7 @@ def test_seeding_reproduces_tasks_and_trajectories():
     np.testing.assert_array_equal(face.sample_task(rng_a).goal, face.sample_task(rng_b).goal)
 
 
+@pytest.mark.filterwarnings("ignore:.*Box observation space m:UserWarning")  # PRN's plane is unbounded
 def test_gymnasium_checker_passes():
     check_env(gymnasium.make("mamba_rl/PRN-v0").unwrapped, skip_render_check=False)
 

@@ -46,7 +46,8 @@ def run_meta_episodes(env: VectorMetaEnv, tasks: list, policy_step: Callable, ca
     policy_step(carry, obs [N, D], is_first [N]) -> (actions, carry).
     """
     n = len(tasks)
-    obs = env.reset(tasks=tasks + tasks[: env.num_envs - n])  # pad with repeats when the last chunk is short
+    padded = [tasks[i % n] for i in range(env.num_envs)]  # repeat tasks when the last chunk is short
+    obs = env.reset(tasks=padded)
     is_first = np.ones(env.num_envs, bool)
     sub = np.zeros(env.num_envs, np.int64)
     done = np.zeros(env.num_envs, bool)

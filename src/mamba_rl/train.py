@@ -99,6 +99,7 @@ class Trainer:
         self.updates = 0
         self.best_return = -math.inf
         self.last_eval: float | None = None
+        self._last_summary: tuple[int, dict] | None = None
         if resume:
             self._resume()
         else:
@@ -172,7 +173,10 @@ class Trainer:
         return evaluate_policy(policy, episodes or self.config.eval_tasks, seed)
 
     def _evaluate_and_checkpoint(self) -> dict[str, float]:
+        if self._last_summary is not None and self._last_summary[0] == self.env_steps:
+            return self._last_summary[1]  # already evaluated at this step
         summary = self.evaluate().summary()
+        self._last_summary = (self.env_steps, summary)
         self.last_eval = summary["return_mean"]
         self.logger.log(self.env_steps, {f"eval/{k}": v for k, v in summary.items()})
         if summary["return_mean"] > self.best_return:

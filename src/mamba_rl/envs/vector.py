@@ -90,7 +90,8 @@ class VectorMetaEnv(abc.ABC):
             raise ValueError(f"expected actions of shape ({n}, {a}) (num_envs, action_dim), got {array.shape}")
         array = array.astype(np.float32, copy=False)
         if np.isnan(array).any():
-            raise ValueError(f"action batch contains NaN (envs {np.flatnonzero(np.isnan(array).any(-1))}); check the policy")
+            bad_envs = np.flatnonzero(np.isnan(array).any(-1))
+            raise ValueError(f"action batch contains NaN (envs {bad_envs.tolist()}); check the policy output")
         return array
 
 
@@ -268,7 +269,8 @@ class FunctionalVectorEnv(VectorMetaEnv):
 
             def step_packed(buffer, actions):
                 carry, batch = self._step_impl(packer.unpack(buffer), actions)
-                flags = jnp.stack([batch.reward, batch.is_first, batch.is_last, batch.is_terminal, batch.sub_episode], -1)
+                flags = [batch.reward, batch.is_first, batch.is_last, batch.is_terminal, batch.sub_episode]
+                flags = jnp.stack(flags, -1)  # f32[N, 5]
                 return packer.pack(carry), jnp.concatenate([batch.obs, flags.astype(jnp.float32)], -1)  # f32[N, D+5]
 
             self._compiled[queue_size] = (packer, jax.jit(reset_packed), jax.jit(step_packed, donate_argnums=0))
