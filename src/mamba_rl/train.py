@@ -100,6 +100,8 @@ class Trainer:
         self.best_return = -math.inf
         self.last_eval: float | None = None
         self._last_summary: tuple[int, dict] | None = None
+        self._session_start = time.time()
+        self._wall_time_base = 0.0
         if resume:
             self._resume()
         else:
@@ -127,6 +129,7 @@ class Trainer:
         self.updates = int(meta["updates"])
         self.best_return = float(meta["best_return"]) if meta.get("best_return") is not None else -math.inf
         self.last_eval = meta.get("last_eval")
+        self._wall_time_base = float(meta.get("wall_time", 0.0))
 
     # ----- pieces -----
     def _next_key(self) -> jax.Array:
@@ -159,8 +162,12 @@ class Trainer:
         for k, v in metrics.items():
             metric_sums[k].append(float(v))
 
+    def wall_time(self) -> float:
+        """Seconds of training so far, summed over resumed sessions."""
+        return self._wall_time_base + time.time() - self._session_start
+
     def _metadata(self) -> dict[str, Any]:
-        return {"env_steps": self.env_steps, "updates": self.updates,
+        return {"env_steps": self.env_steps, "updates": self.updates, "wall_time": self.wall_time(),
                 "best_return": None if not math.isfinite(self.best_return) else self.best_return,
                 "last_eval": self.last_eval, "replay_next_index": self.replay.next_index,
                 "config": self.config.to_dict()}
@@ -178,7 +185,8 @@ class Trainer:
         summary = self.evaluate().summary()
         self._last_summary = (self.env_steps, summary)
         self.last_eval = summary["return_mean"]
-        self.logger.log(self.env_steps, {f"eval/{k}": v for k, v in summary.items()})
+        self.logger.log(self.env_steps, {**{f"eval/{k}": v for k, v in summary.items()},
+                                         "wall_time": self.wall_time(), "train/updates": self.updates})
         if summary["return_mean"] > self.best_return:
             self.best_return = summary["return_mean"]
             self.save("best")
@@ -239,7 +247,7 @@ class Trainer:
                     next_log += c.log_every
                     elapsed = max(time.time() - start_time, 1e-9)
                     logged = {k: float(np.mean(v)) for k, v in metric_sums.items()}
-                    logged.update({"train/updates": self.updates, "train/replay_episodes": self.replay.num_episodes,
+                    logged.update({"wall_time": self.wall_time(), "train/updates": self.updates, "train/replay_episodes": self.replay.num_episodes,
                                    "train/steps_per_second": (self.env_steps - start_steps) / elapsed,
                                    "train/wm_horizon": wm_horizon(c, self.env_steps, self.full_length)})
                     self.logger.log(self.env_steps, logged)

@@ -49,6 +49,9 @@ class Actor(nnx.Module):
         noise = jax.random.normal(key, mean.shape)
         action = mean + std * noise
         log_prob = jnp.sum(-0.5 * noise**2 - jnp.log(std) - 0.5 * jnp.log(2 * jnp.pi), -1)
+        # Squash into [-1, 1] by rescaling (gradient kept), as the reference's bounded sample: imagined actions
+        # must be ones the environment would execute.
+        action = action / jax.lax.stop_gradient(jnp.maximum(jnp.abs(action), 1.0))
         return action, normal_entropy(std), log_prob
 
     def mode(self, feat: jax.Array) -> jax.Array:
@@ -108,16 +111,20 @@ def imagine(world_model: WorldModel, actor: Actor, start: LatentState, start_con
     """Roll the prior forward `horizon` steps from start states [N, ...] under the actor."""
     sg = jax.lax.stop_gradient
 
-    def step(state: LatentState, step_key):
+    # A Python loop (unrolled under jit): the horizon is short, and unrolling lets XLA fuse across steps,
+    # which is markedly faster on CPU than a scan.
+    state, feats, entropies, log_probs = start, [], [], []
+    for step_key in jax.random.split(key, horizon):
         action_key, dyn_key = jax.random.split(step_key)
         feat = features(state)
         # The actor sees features without gradient; its gradient flows only through its actions.
         action, entropy, log_prob = actor.sample(sg(feat), action_key)
-        next_state = world_model.rssm.img_step(state, action, dyn_key)
-        return next_state, (feat, entropy, log_prob)
-
-    last, (feats, entropy, log_prob) = jax.lax.scan(step, start, jax.random.split(key, horizon))
-    feat = jnp.concatenate([feats, features(last)[None]], 0)  # [H+1, N, F]
+        state = world_model.rssm.img_step(state, action, dyn_key)
+        feats.append(feat)
+        entropies.append(entropy)
+        log_probs.append(log_prob)
+    feat = jnp.stack(feats + [features(state)], 0)  # [H+1, N, F]
+    entropy, log_prob = jnp.stack(entropies, 0), jnp.stack(log_probs, 0)  # [H, N]
     reward = twohot_mean(world_model.reward_head(feat[1:]), bins)  # [H, N]
     cont = jax.nn.sigmoid(world_model.cont_head(feat[1:])[..., 0])  # [H, N]
     disc = discount * cont

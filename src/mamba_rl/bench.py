@@ -1,0 +1,140 @@
+"""Throughput benchmark: seconds per training update, collection env steps/s, and `act` latency.
+
+Measured on the PRN config (B=16, H=300, L=64, 512 imagination starts, horizon 2) unless overridden. Writes
+`throughput.json` and `throughput.png` to the output directory. Times are medians over `repeats` runs after a
+warm-up (compilation excluded, reported separately).
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mamba_rl.config import make_config
+from mamba_rl.dreamer.agent import DreamerAgent
+from mamba_rl.dreamer.world_model import Batch
+from mamba_rl.evaluate import make_env
+
+
+def _median_time(fn, repeats: int) -> tuple[float, list[float]]:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - start)
+    return float(np.median(times)), times
+
+
+def _random_batch(env, batch_size: int, length: int, rng: np.random.Generator) -> Batch:
+    """A batch with the shapes and flags of real PRN meta-episodes (contents do not change the cost)."""
+    is_first = np.zeros((batch_size, length), bool)
+    is_first[:, 0] = True
+    return Batch(obs=jnp.asarray(rng.normal(size=(batch_size, length, env.obs_dim)), jnp.float32),
+                 action=jnp.asarray(rng.uniform(-1, 1, (batch_size, length, env.action_dim)), jnp.float32),
+                 reward=jnp.asarray(rng.uniform(0, 1, (batch_size, length)), jnp.float32),
+                 is_first=jnp.asarray(is_first), is_terminal=jnp.zeros((batch_size, length), bool),
+                 mask=jnp.ones((batch_size, length), jnp.float32))
+
+
+def measure_update(config, repeats: int) -> dict[str, Any]:
+    env = make_env(config, 1, 0)
+    agent = DreamerAgent(config, env.obs_dim, env.action_dim, env.discrete)
+    state = agent.init_state()
+    length = env.meta_episode_length + 1
+    batch = _random_batch(env, config.batch_size, length, np.random.default_rng(0))
+    keys = iter(jax.random.split(jax.random.PRNGKey(0), repeats + 1))
+    holder = {"state": state}
+
+    def one_update():
+        holder["state"], metrics = agent.train_step(holder["state"], batch, next(keys))
+        return metrics
+
+    start = time.perf_counter()
+    jax.block_until_ready(one_update())
+    compile_s = time.perf_counter() - start
+    median, times = _median_time(one_update, repeats)
+    return {"update_s_median": median, "update_s_all": times, "compile_s": compile_s, "sequence_length": length,
+            "batch_size": config.batch_size, "imag_starts": config.imag_starts, "wm_indices": config.wm_indices,
+            "imag_horizon": config.imag_horizon}
+
+
+def measure_collection(config, repeats: int, steps: int = 300) -> dict[str, Any]:
+    """Env steps/s of the acting loop with config.num_envs envs: one jitted policy call + one env step."""
+    env = make_env(config, config.num_envs, 0)
+    agent = DreamerAgent(config, env.obs_dim, env.action_dim, env.discrete)
+    state = agent.init_state()
+    obs = env.reset()
+    is_first = np.ones(env.num_envs, bool)
+    carry = agent.init_carry(env.num_envs)
+    key = jax.random.PRNGKey(0)
+
+    def act_once(obs, is_first, carry, key):
+        key, sub = jax.random.split(key)
+        action, carry = agent.act(state.world_model, state.actor, carry, jnp.asarray(obs), jnp.asarray(is_first),
+                                  sub)
+        return np.asarray(action), carry, key
+
+    action, carry, key = act_once(obs, is_first, carry, key)  # compile
+    env.step(action)
+    rates, latencies = [], []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        act_time = 0.0
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            action, carry, key = act_once(obs, is_first, carry, key)
+            act_time += time.perf_counter() - t0
+            step = env.step(action)
+            obs, is_first = step.obs, step.is_first
+        rates.append(steps * env.num_envs / (time.perf_counter() - start))
+        latencies.append(act_time / steps)
+    env.close()
+    return {"num_envs": env.num_envs, "collect_env_steps_per_s_median": float(np.median(rates)),
+            "act_latency_ms_median": 1e3 * float(np.median(latencies))}
+
+
+def run_throughput(output: Path, repeats: int = 10, overrides: dict | None = None, env_id: str = "PRN") -> dict:
+    config = make_config("mamba", env_id, overrides or {})
+    output.mkdir(parents=True, exist_ok=True)
+    print(f"measuring one training update on {env_id} (B={config.batch_size}, L={config.wm_indices}, "
+          f"{config.imag_starts} imagination starts, horizon {config.imag_horizon}) ...")
+    update = measure_update(config, repeats)
+    print(f"  {update['update_s_median']:.3f} s per update (median of {repeats}; compile {update['compile_s']:.1f} s)")
+    collection = measure_collection(config, max(3, repeats // 3))
+    print(f"  collection: {collection['collect_env_steps_per_s_median']:,.0f} env steps/s with "
+          f"{collection['num_envs']} envs; act latency {collection['act_latency_ms_median']:.2f} ms")
+    result = {"env_id": env_id, "overrides": overrides or {}, "update": update, "collection": collection,
+              "machine": {"platform": platform.platform(), "processor": platform.processor(),
+                          "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]}}
+    (output / "throughput.json").write_text(json.dumps(result, indent=2))
+    _plot(result, output / "throughput.png")
+    print(f"written to {output}/throughput.json and throughput.png")
+    return result
+
+
+def _plot(result: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
+    times = result["update"]["update_s_all"]
+    axes[0].plot(range(1, len(times) + 1), times, "o-")
+    axes[0].axhline(1.0, color="green", ls="--", label="target 1.0 s")
+    axes[0].axhline(3.0, color="red", ls=":", label="reference code 3.0 s")
+    axes[0].set(xlabel="repeat", ylabel="seconds per update", title="training update", ylim=(0, None))
+    axes[0].legend()
+    c = result["collection"]
+    axes[1].bar(["collect env steps/s"], [c["collect_env_steps_per_s_median"]])
+    axes[1].set(title=f"collection, {c['num_envs']} envs (act {c['act_latency_ms_median']:.2f} ms)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
