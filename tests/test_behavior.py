@@ -146,14 +146,14 @@ def test_imagine_discount_is_gamma_times_continue(imagined):
     np.testing.assert_allclose(np.asarray(traj.discount), discount * cont[1:], rtol=1e-5)
 
 
-def test_imagination_weights_are_cumulative_discounts_starting_at_one(imagined):
+def test_imagination_weights_are_cumulative_discounts_of_valid_states(imagined):
     traj, cont, start_cont, horizon, discount, n, _ = imagined
     weight = np.asarray(traj.weight)
-    # weight_t = prod_{j<t} gamma * c_j, with c_0 the start's true continue flag and c_j (j >= 1) the model's
+    # weight_t = prod_{j<=t} c_j * gamma^t: c_0 the start's true continue flag, c_j (j >= 1) the model's
     c = np.concatenate([start_cont[None], cont[1:horizon]], 0)  # [H, N]
-    expected = np.cumprod(np.concatenate([np.ones((1, n)), discount * c[:-1]], 0), 0)
+    expected = np.cumprod(discount * c, 0) / discount
     np.testing.assert_allclose(weight, expected, rtol=1e-5, atol=1e-7)
-    np.testing.assert_array_equal(weight[0], 1.0)
-    # a terminal start stops everything after the first step
-    np.testing.assert_array_equal(weight[1:, start_cont == 0.0], 0.0)
-    assert np.all(weight[1:, start_cont == 1.0] > 0) and np.all(np.diff(weight, axis=0) <= 1e-7)
+    np.testing.assert_allclose(weight[0], start_cont)
+    # a terminal start gets no weight at all
+    np.testing.assert_array_equal(weight[:, start_cont == 0.0], 0.0)
+    assert np.all(weight[:, start_cont == 1.0] > 0) and np.all(np.diff(weight, axis=0) <= 1e-7)

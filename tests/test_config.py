@@ -162,16 +162,11 @@ def test_sampling_error_lists_the_choices():
     assert "full" in str(info.value) and "chunks" in str(info.value)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: validate() accepts a float for an int field (batch_size=2.5 builds a "
-                                       "Config), so the error only shows up later, deep inside JAX/NumPy")
 def test_fractional_value_for_int_field_is_rejected():
     with pytest.raises(ConfigError, match="batch_size"):
         make_config("mamba", "PRN", {"batch_size": 2.5})
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: make_config merges env_kwargs with ** before validate() runs, so a "
-                                       "non-mapping env_kwargs raises a bare TypeError instead of the ConfigError "
-                                       "that validate() has for it")
 def test_non_mapping_env_kwargs_is_a_config_error():
     with pytest.raises(ConfigError, match="env_kwargs"):
         make_config("mamba", "PRN", {"env_kwargs": [1, 2]})

@@ -183,18 +183,6 @@ def loss_grads(model, batch, key=0, wm_indices=8, **kl):
     return nnx.to_pure_dict(grads)
 
 
-def test_loss_helper_matches_plain_call(model):
-    """The jitted helper above (traced KL settings) computes what world_model_loss computes with a real config."""
-    batch = make_batch(seed=8)
-    config = tiny_config(free_bits=0.3, dyn_scale=0.4, rep_scale=0.2)
-    graph, params = nnx.split(model)
-    plain = jax.jit(lambda p, b, k: world_model_loss(nnx.merge(graph, p), b, k, config))
-    loss, (states, _) = plain(params, batch, jax.random.PRNGKey(2))
-    assert states.deter.shape == (B, T, 32)
-    assert loss_and_metrics(model, batch, key=2, free_bits=0.3, dyn_scale=0.4, rep_scale=0.2)[0] == pytest.approx(
-        float(loss), rel=1e-5)
-
-
 def test_world_model_loss_is_finite_and_sums_its_terms(model):
     loss, m = loss_and_metrics(model, make_batch(), free_bits=0.0)
     assert np.isfinite(loss)

@@ -29,9 +29,14 @@ def _train(args: argparse.Namespace) -> int:
     for name in ("steps", "seed"):
         if getattr(args, name) is not None:
             overrides[name] = getattr(args, name)
-    config = make_config(args.preset, args.env, overrides)
-    if args.resume and not (Path(args.logdir) / "config.json").exists():
-        raise SystemExit(f"mamba-rl train --resume: {args.logdir} holds no run to resume (no config.json)")
+    if args.resume:
+        if not (Path(args.logdir) / "config.json").exists():
+            raise SystemExit(f"mamba-rl train --resume: {args.logdir} holds no run to resume (no config.json)")
+        if set(overrides) - {"steps"}:
+            raise SystemExit("mamba-rl train --resume keeps the run's saved config; only --steps may change")
+        config = None if args.steps is None else args.steps  # the saved config, with an optional new budget
+    else:
+        config = make_config(args.preset, args.env, overrides)
     try:
         summary = train(config, args.logdir, resume=args.resume, progress=not args.no_progress)
     except TrainingDiverged as error:
@@ -83,7 +88,9 @@ def _envs(args: argparse.Namespace) -> int:
         print(json.dumps(rows, indent=2, default=str))
         return 0
     table = Table(title="mamba-rl environments")
-    for column in ("id", "alias", "observation", "action", "T x K", "description"):
+    table.add_column("id", no_wrap=True)
+    table.add_column("alias", no_wrap=True)
+    for column in ("observation", "action", "T x K", "description"):
         table.add_column(column)
     for row in rows:
         table.add_row(row["id"], row.get("alias", ""), str(row["observation_space"]), str(row["action_space"]),

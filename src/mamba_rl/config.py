@@ -189,6 +189,9 @@ def make_config(preset: str = "mamba", env_id: str = "PRN", overrides: dict[str,
     values.update(ENV_DEFAULTS.get(canonical_env_key(env_id), {}))
     values.update(PRESETS[preset])
     overrides = dict(overrides or {})
+    if "env_kwargs" in overrides and not isinstance(overrides["env_kwargs"], dict):
+        raise ConfigError(f"env_kwargs must be a mapping of constructor keyword arguments, got "
+                          f"{overrides['env_kwargs']!r}")
     if "env_kwargs" in overrides:
         values["env_kwargs"] = {**values.get("env_kwargs", {}), **overrides.pop("env_kwargs")}
     for key in overrides:
@@ -210,7 +213,10 @@ def validate(config: Config) -> None:
         default = f.default
         if isinstance(default, bool) and not isinstance(value, bool):
             raise ConfigError(f"{name} must be true or false, got {value!r}")
-        if isinstance(default, (int, float)) and not isinstance(default, bool):
+        if isinstance(default, int) and not isinstance(default, bool):
+            if not isinstance(value, int) or isinstance(value, bool):
+                raise ConfigError(f"{name} must be an integer, got {value!r}")
+        if isinstance(default, float):
             if not isinstance(value, (int, float)) or isinstance(value, bool):
                 raise ConfigError(f"{name} must be a number, got {value!r}")
     positive = ["steps", "num_envs", "deter", "hidden", "stoch", "classes", "encoder_layers", "encoder_units",

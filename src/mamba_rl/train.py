@@ -14,6 +14,7 @@ done r * S / K updates (K sub-episodes), on top of `pretrain_updates` after the 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -80,12 +81,16 @@ class _EpisodeBuilder:
 class Trainer:
     """The one stateful object: owns the env, the replay, the agent state and the run directory."""
 
-    def __init__(self, config: Config, run_dir: str | Path, resume: bool = False, progress: bool = True):
+    def __init__(self, config: Config | int | None, run_dir: str | Path, resume: bool = False,
+                 progress: bool = True):
+        """config: the run's Config; with resume=True it may be None (keep the saved config) or a new step
+        budget (an int, or a Config whose `steps` is taken)."""
         self.run_dir = Path(run_dir)
         self.progress = progress
         if resume:
             saved = read_run_config(self.run_dir)
-            config = saved if config is None else _resumed_config(saved, config)
+            config = _resumed_config(saved, config)
+            (self.run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
         elif (self.run_dir / "config.json").exists():
             raise FileExistsError(f"{self.run_dir} already holds a run; pass --resume to continue it or choose "
                                   f"another --logdir")
@@ -279,11 +284,12 @@ class Trainer:
         self.env.close()
 
 
-def _resumed_config(saved: Config, requested: Config) -> Config:
-    """A resumed run keeps its saved config; only the step budget may grow."""
-    import dataclasses
-
-    return dataclasses.replace(saved, steps=max(saved.steps, requested.steps))
+def _resumed_config(saved: Config, requested: Config | int | None) -> Config:
+    """A resumed run keeps its saved config; only the step budget may change (a Config's `steps` or an int)."""
+    if requested is None:
+        return saved
+    steps = requested if isinstance(requested, int) else requested.steps
+    return dataclasses.replace(saved, steps=steps)
 
 
 class _Display:

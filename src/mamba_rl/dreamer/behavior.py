@@ -128,9 +128,10 @@ def imagine(world_model: WorldModel, actor: Actor, start: LatentState, start_con
     reward = twohot_mean(world_model.reward_head(feat[1:]), bins)  # [H, N]
     cont = jax.nn.sigmoid(world_model.cont_head(feat[1:])[..., 0])  # [H, N]
     disc = discount * cont
-    # weight_t = prod_{j < t} gamma * c_j, with c_0 the start state's true continue flag.
-    all_disc = jnp.concatenate([discount * start_cont[None], disc[:-1]], 0)  # [H, N]
-    weight = sg(jnp.cumprod(jnp.concatenate([jnp.ones_like(start_cont)[None], all_disc[:-1]], 0), 0))
+    # weight_t = prod_{j <= t} c_j * gamma^t (as the reference: cumprod(gamma * c) / gamma), with c_0 the start
+    # state's true continue flag: an imagined state counts only if it and every state before it continue.
+    conts = jnp.concatenate([start_cont[None], cont[:-1]], 0)  # [H, N] continue flags of states 0..H-1
+    weight = sg(jnp.cumprod(discount * conts, 0) / discount)
     return Imagined(feat, reward, disc, weight, entropy, log_prob)
 
 
