@@ -1,12 +1,16 @@
 """Meta-RL task families, the meta-episode wrapper and the environment registry."""
 
 from mamba_rl.envs.core import FunctionalEnv, GymnasiumFace, MetaEnv, check_meta_env
+from mamba_rl.envs.escape_room import EscapeRoom, escape_room_reference_policy, escape_room_reference_policy_init
 from mamba_rl.envs.meta import MetaEpisode, MetaEpisodeFn, MetaState
 from mamba_rl.envs.point_robot import PointRobotNavigation, prn_reference_policy, prn_reference_policy_init
+from mamba_rl.envs.point_robot_wind import PointRobotWind, prn_wind_reference_policy, prn_wind_reference_policy_init
 from mamba_rl.envs.registry import list_envs, make_functional, make_vector
+from mamba_rl.envs.rooms import Rooms, rooms_reference_policy, rooms_reference_policy_init
 from mamba_rl.envs.vector import FunctionalVectorEnv, GymnasiumVectorEnv, StepBatch, VectorMetaEnv
 
 __all__ = [
+    "EscapeRoom",
     "FunctionalEnv",
     "FunctionalVectorEnv",
     "GymnasiumFace",
@@ -16,12 +20,20 @@ __all__ = [
     "MetaEpisodeFn",
     "MetaState",
     "PointRobotNavigation",
+    "PointRobotWind",
+    "Rooms",
     "StepBatch",
     "VectorMetaEnv",
     "check_meta_env",
+    "escape_room_reference_policy",
+    "escape_room_reference_policy_init",
     "list_envs",
     "make_functional",
     "make_vector",
     "prn_reference_policy",
     "prn_reference_policy_init",
+    "prn_wind_reference_policy",
+    "prn_wind_reference_policy_init",
+    "rooms_reference_policy",
+    "rooms_reference_policy_init",
 ]

@@ -12,6 +12,7 @@ constructor when it accepts them.
 
 from __future__ import annotations
 
+import functools
 import importlib
 import inspect
 from typing import Any, Callable, NamedTuple
@@ -19,8 +20,11 @@ from typing import Any, Callable, NamedTuple
 import gymnasium
 
 from mamba_rl.envs.core import FunctionalEnv, GymnasiumFace, action_space_of, observation_space_of
+from mamba_rl.envs.escape_room import EscapeRoom
 from mamba_rl.envs.meta import MetaEpisodeFn
 from mamba_rl.envs.point_robot import PointRobotNavigation
+from mamba_rl.envs.point_robot_wind import PointRobotWind
+from mamba_rl.envs.rooms import Rooms
 from mamba_rl.envs.vector import FunctionalVectorEnv, GymnasiumVectorEnv, VectorMetaEnv
 
 _EPISODE_KWARGS = ("sub_episode_length", "num_sub_episodes")
@@ -148,3 +152,9 @@ def list_envs() -> list[dict[str, Any]]:
 
 
 register_functional("mamba_rl/PRN-v0", "PRN", PointRobotNavigation)
+register_functional("mamba_rl/PRN-Wind-v0", "PRN-Wind", PointRobotWind)
+register_functional("mamba_rl/EscapeRoom-v0", "EscapeRoom", EscapeRoom)
+for _num_rooms in range(1, 9):  # Rooms-N, N = 1..8; Rooms(num_rooms=...) builds any other N
+    register_functional(
+        f"mamba_rl/Rooms{_num_rooms}-v0", f"Rooms-{_num_rooms}", functools.partial(Rooms, num_rooms=_num_rooms)
+    )
