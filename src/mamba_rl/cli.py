@@ -83,6 +83,10 @@ def _envs(args: argparse.Namespace) -> int:
 
     from mamba_rl.envs.registry import list_envs
 
+    if args.show is not None:
+        return _show_meta_episode(args)
+    if args.output is not None or args.seed is not None:
+        raise ValueError("--output and --seed apply to --show ID only")
     rows = list_envs()
     if args.json:
         print(json.dumps(rows, indent=2, default=str))
@@ -97,6 +101,23 @@ def _envs(args: argparse.Namespace) -> int:
                       f"{row['T']} x {row['K']}", row.get("description", ""))
     Console().print(table)
     print("Any registered Gymnasium id whose env implements sample_task(rng) / set_task(task) works too.")
+    return 0
+
+
+def _show_meta_episode(args: argparse.Namespace) -> int:
+    """`envs --show ID`: the picture of the scripted policy's meta-episode on one held-out task."""
+    from mamba_rl.viz import plot_meta_episode, scripted_meta_episode
+
+    episode = scripted_meta_episode(args.show, seed=0 if args.seed is None else args.seed)
+    output = args.output or f"{args.show.replace('/', '_')}_meta_episode.png"
+    path = plot_meta_episode(episode, output)
+    sub_returns = [round(float(r), 2) for r in episode["sub_episode_returns"]]
+    if args.json:
+        print(json.dumps({"id": args.show, "seed": episode["seed"], "path": str(path),
+                          "return": round(episode["return"], 2), "sub_episode_returns": sub_returns}))
+        return 0
+    print(f"written to {path}")
+    print(f"return {episode['return']:.2f} (sub-episodes: {', '.join(f'{r:.2f}' for r in sub_returns)})")
     return 0
 
 
@@ -145,6 +166,13 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("envs", help="list the environments", description="List environment ids with their "
                        "observation and action spaces and sub-episode length x count (T x K).")
     v.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    v.add_argument("--show", metavar="ID", default=None,
+                   help="save a picture of the scripted reference policy's meta-episode on one held-out task "
+                        "of ID (PRN, PRN-Wind, EscapeRoom, Rooms-N or their mamba_rl/... ids); prints the "
+                        "path and the returns")
+    v.add_argument("--output", metavar="FILE", default=None,
+                   help="PNG to write with --show (default ID_meta_episode.png, '/' replaced by '_')")
+    v.add_argument("--seed", type=int, default=None, help="seed of the held-out task with --show (default 0)")
     v.set_defaults(func=_envs)
 
     b = sub.add_parser("bench", help="throughput benchmark (update time, collection speed, act latency)",

@@ -1,0 +1,267 @@
+"""One meta-episode of a family's scripted reference policy, and its picture in the paper's Figure 1 style.
+
+The rollout is a jitted scan over the H = K * T steps of the functional env. The policy's observation gets
+the meta-episode features from ``augment_observation`` (reward of the last transition, then t / H), so it
+sees what ``MetaEpisodeFn`` would show it. The env is stepped directly rather than through ``MetaEpisodeFn``
+because the meta step replaces the position reached by a sub-episode's last step with the next sub-episode's
+start, and the picture needs that position. The scripted families never terminate early, so sub-episode k
+is steps k*T .. (k+1)*T - 1.
+
+The picture: the task (goal half circle and goal disc, wall and door, or floor plan and goal corners) and
+the trajectory, sub-episode 1 in red, 2 in green, 3 in blue (further ones in further colours), each
+sub-episode's return in the legend and the total in the title. Earlier sub-episodes are drawn with wider
+lines, and Rooms paths slightly offset from each other (``ScriptedFamily.path_spread``), so that a path
+retraced in a later sub-episode leaves the earlier one visible.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Rectangle
+
+from mamba_rl.envs.core import FunctionalEnv, jax_key_from_rng, to_numpy_tree
+from mamba_rl.envs.escape_room import (
+    DOOR_WIDTH,
+    ROOM_RADIUS,
+    EscapeRoom,
+    escape_room_reference_policy,
+    escape_room_reference_policy_init,
+)
+from mamba_rl.envs.meta import augment_observation
+from mamba_rl.envs.point_robot import PointRobotNavigation, prn_reference_policy, prn_reference_policy_init
+from mamba_rl.envs.point_robot_wind import (
+    PointRobotWind,
+    prn_wind_reference_policy,
+    prn_wind_reference_policy_init,
+)
+from mamba_rl.envs.registry import list_envs, make_functional
+from mamba_rl.envs.rooms import (
+    ROOM_SIZE,
+    START_CELL,
+    Rooms,
+    goal_cells,
+    is_floor,
+    rooms_reference_policy,
+    rooms_reference_policy_init,
+)
+
+SUB_EPISODE_COLOURS = (
+    "tab:red", "tab:green", "tab:blue", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan",
+    "tab:orange", "tab:gray",
+)
+TASK_COLOUR = "gold"  # goals and doors: not a sub-episode colour, so the task never reads as a trajectory
+WALL_COLOUR = "0.3"
+
+
+class ScriptedFamily(NamedTuple):
+    """How to run and draw one family's scripted reference policy."""
+
+    name: str
+    policy: Callable  # (policy_state, obs, key, *, sub_episode_length, **extra) -> (action, policy_state)
+    policy_init: Callable  # (**extra) -> policy_state
+    extra_kwargs: Callable[[FunctionalEnv], dict]  # family-specific keywords of policy and policy_init
+    position: Callable  # env_state -> f32[2]: where the agent is (a cell for Rooms)
+    draw_task: Callable  # (axes, env, task) -> None
+    figure_size: Callable[[FunctionalEnv], tuple[float, float]]  # inches
+    path_spread: float  # offset between sub-episode paths, so that paths on a grid do not hide each other
+
+
+# ----------------------------------------------------------------------------------------------
+# Rollout
+# ----------------------------------------------------------------------------------------------
+
+
+def _rollout(env: FunctionalEnv, family: ScriptedFamily, task: Any, key: jax.Array):
+    """Pure: ``(positions f32[H, 2] after each step, start_positions f32[K, 2], rewards f32[H])``."""
+    T, K = env.sub_episode_length, env.num_sub_episodes
+    H = T * K
+    extra = family.extra_kwargs(env)
+    policy = functools.partial(family.policy, sub_episode_length=T, **extra)
+    reset_key, steps_key = jax.random.split(key)
+    reset_keys = jax.random.split(reset_key, K)
+
+    def one_step(carry, inputs):
+        env_state, last_reward, policy_state = carry
+        t, step_key = inputs
+        fresh_state = env.reset(reset_keys[t // T], task)
+        env_state = jax.tree_util.tree_map(
+            lambda fresh, kept: jnp.where(t % T == 0, fresh, kept), fresh_state, env_state
+        )
+        obs = augment_observation(env.observe(env_state), last_reward, t, H, True, True)
+        action_key, env_key = jax.random.split(step_key)
+        action, policy_state = policy(policy_state, obs, action_key)
+        start_position = family.position(env_state)
+        env_state, reward, _ = env.step(env_key, env_state, action, task)
+        reward = jnp.asarray(reward, jnp.float32)
+        return (env_state, reward, policy_state), (start_position, family.position(env_state), reward)
+
+    carry = (env.reset(reset_keys[0], task), jnp.array(0.0, jnp.float32), family.policy_init(**extra))
+    inputs = (jnp.arange(H, dtype=jnp.int32), jax.random.split(steps_key, H))
+    _, (start_positions, positions, rewards) = jax.lax.scan(one_step, carry, inputs)
+    return positions, start_positions[::T], rewards
+
+
+def scripted_env_ids() -> list[str]:
+    """The registered aliases and ids that have a scripted reference policy (e.g. 'PRN', 'mamba_rl/PRN-v0')."""
+    ids = []
+    for row in list_envs():
+        if type(make_functional(row["id"])) in _FAMILIES:
+            ids += [row["alias"], row["id"]]
+    return ids
+
+
+def _resolve(env_id: str, env_kwargs: dict) -> tuple[FunctionalEnv, ScriptedFamily]:
+    registered = {name for row in list_envs() for name in (row["id"], row["alias"])}
+    env = make_functional(env_id, **env_kwargs) if env_id in registered else None
+    family = _FAMILIES.get(type(env))
+    if family is None:
+        ids = scripted_env_ids()
+        pairs = ", ".join(f"{alias} ({gym_id})" for alias, gym_id in zip(ids[::2], ids[1::2]))
+        raise ValueError(f"no scripted reference policy for environment id {env_id!r}; ids with one: {pairs}")
+    return env, family
+
+
+def scripted_meta_episode(env_id: str, seed: int = 0, **env_kwargs: Any) -> dict[str, Any]:
+    """Run the family's scripted reference policy for one meta-episode of one held-out task.
+
+    The task is ``FunctionalVectorEnv(...).sample_tasks(1, seed)[0]``; the same seed also drives the env's
+    randomness (wind, Escape Room starts). ``env_kwargs`` go to the env's constructor. Returns a dict:
+    env_id, family, env (the FunctionalEnv), task (numpy), seed, sub_episode_length (T), num_sub_episodes (K),
+    positions f32[H, 2] (after each step; Rooms: the cell), start_positions f32[K, 2], sub_episode int[H]
+    (0..K-1), rewards f32[H], sub_episode_returns f64[K] and return (their sum).
+    """
+    env, family = _resolve(env_id, env_kwargs)
+    rng = np.random.default_rng(seed)
+    task = env.sample_task(jax_key_from_rng(rng))  # the same draw as sample_tasks(1, seed)
+    episode_key = jax_key_from_rng(rng)
+    positions, start_positions, rewards = jax.jit(functools.partial(_rollout, env, family))(task, episode_key)
+    T, K = env.sub_episode_length, env.num_sub_episodes
+    rewards = np.asarray(rewards)
+    sub_episode_returns = rewards.astype(np.float64).reshape(K, T).sum(axis=1)
+    return {
+        "env_id": env_id,
+        "family": family.name,
+        "env": env,
+        "task": to_numpy_tree(task),
+        "seed": seed,
+        "sub_episode_length": T,
+        "num_sub_episodes": K,
+        "positions": np.asarray(positions),
+        "start_positions": np.asarray(start_positions),
+        "sub_episode": np.repeat(np.arange(K), T),
+        "rewards": rewards,
+        "sub_episode_returns": sub_episode_returns,
+        "return": float(sub_episode_returns.sum()),
+    }
+
+
+# ----------------------------------------------------------------------------------------------
+# Picture
+# ----------------------------------------------------------------------------------------------
+
+
+def plot_meta_episode(episode: dict[str, Any], path: str | Path, dpi: int = 80) -> Path:
+    """Save the picture of a ``scripted_meta_episode`` result as a PNG at ``path``; returns the path."""
+    env, task = episode["env"], episode["task"]
+    family = _FAMILIES[type(env)]
+    num_sub_episodes = episode["num_sub_episodes"]
+    figure = Figure(figsize=family.figure_size(env))
+    axes = figure.add_subplot()
+    family.draw_task(axes, env, task)
+    for k in range(num_sub_episodes):
+        colour = SUB_EPISODE_COLOURS[k % len(SUB_EPISODE_COLOURS)]
+        offset = (k - (num_sub_episodes - 1) / 2) * family.path_spread
+        steps = episode["positions"][episode["sub_episode"] == k]
+        trail = np.concatenate([episode["start_positions"][k : k + 1], steps]) + offset
+        label = f"sub-episode {k + 1}: return {episode['sub_episode_returns'][k]:.1f}"
+        linewidth = 1.2 + 1.3 * (num_sub_episodes - 1 - k)  # later paths on top of, and thinner than, earlier ones
+        axes.plot(trail[:, 0], trail[:, 1], color=colour, linewidth=linewidth, label=label)
+        axes.plot(*trail[0], marker="o", markersize=4, color=colour)
+        axes.plot(*trail[-1], marker="x", markersize=6, color=colour)
+    axes.set_aspect("equal")
+    axes.set_title(f"{episode['env_id']}, scripted policy: return {episode['return']:.1f}", fontsize=10)
+    axes.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=min(num_sub_episodes, 3), fontsize=8,
+                frameon=False)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=dpi, bbox_inches="tight", format="png")
+    return path
+
+
+def _draw_point_robot_task(axes, env: PointRobotNavigation, task) -> None:
+    angles = np.linspace(0.0, np.pi, 200)
+    axes.plot(np.cos(angles), np.sin(angles), color="0.6", linestyle="--", linewidth=1)
+    axes.add_patch(Circle(tuple(task.goal), env.goal_radius, color=TASK_COLOUR, alpha=0.5))
+    axes.plot(*task.goal, marker="*", markersize=8, color="darkgoldenrod", linestyle="none")
+    axes.plot(0.0, 0.0, marker="s", markersize=4, color="black")  # the start of every sub-episode
+    axes.set_xlim(-1.4, 1.4)
+    axes.set_ylim(-0.4, 1.4)
+
+
+def _draw_escape_room_task(axes, env: EscapeRoom, task) -> None:
+    angles = np.linspace(-np.pi, np.pi, 400)
+    axes.plot(ROOM_RADIUS * np.cos(angles), ROOM_RADIUS * np.sin(angles), color=WALL_COLOUR, linewidth=2.5)
+    half_width = float(DOOR_WIDTH) / 2
+    door = np.linspace(float(task.door_angle) - half_width, float(task.door_angle) + half_width, 50)
+    axes.plot(np.cos(door), np.sin(door), color=TASK_COLOUR, linewidth=5, solid_capstyle="butt")
+    axes.set_xlim(-1.5, 1.5)
+    axes.set_ylim(-1.5, 1.5)
+
+
+def _draw_rooms_task(axes, env: Rooms, task) -> None:
+    floor = np.array([[bool(is_floor(np.array([x, y]), env.num_rooms)) for x in range(env.width)]
+                      for y in range(ROOM_SIZE)])  # [y, x]
+    shade = np.where(floor, 1.0, 0.3)[..., None].repeat(3, axis=-1)
+    axes.imshow(shade, origin="lower", extent=(-0.5, env.width - 0.5, -0.5, ROOM_SIZE - 0.5), interpolation="nearest")
+    for index, (x, y) in enumerate(np.asarray(goal_cells(jnp.asarray(task.goal_corners)))):
+        axes.add_patch(Rectangle((x - 0.5, y - 0.5), 1.0, 1.0, color=TASK_COLOUR, alpha=0.6))
+        axes.text(x, y, str(index + 1), ha="center", va="center", fontsize=9, color="saddlebrown")
+    axes.text(*START_CELL, "S", ha="center", va="center", fontsize=9, color="black")
+    axes.set_xlim(-0.5, env.width - 0.5)
+    axes.set_ylim(-0.5, ROOM_SIZE - 0.5)
+    axes.set_xticks([])
+    axes.set_yticks([])
+
+
+def _no_extra_kwargs(env: FunctionalEnv) -> dict:
+    return {}
+
+
+def _point_position(env_state) -> jax.Array:
+    return env_state.position
+
+
+def _square_figure(env: FunctionalEnv) -> tuple[float, float]:
+    return (4.2, 4.2)
+
+
+def _wide_figure(env: FunctionalEnv) -> tuple[float, float]:
+    return (4.2, 3.4)
+
+
+_FAMILIES: dict[type, ScriptedFamily] = {
+    PointRobotNavigation: ScriptedFamily(
+        "PRN", prn_reference_policy, prn_reference_policy_init, _no_extra_kwargs, _point_position,
+        _draw_point_robot_task, _wide_figure, 0.0,
+    ),
+    PointRobotWind: ScriptedFamily(
+        "PRN-Wind", prn_wind_reference_policy, prn_wind_reference_policy_init, _no_extra_kwargs, _point_position,
+        _draw_point_robot_task, _wide_figure, 0.0,
+    ),
+    EscapeRoom: ScriptedFamily(
+        "Escape Room", escape_room_reference_policy, escape_room_reference_policy_init, _no_extra_kwargs,
+        _point_position, _draw_escape_room_task, _square_figure, 0.0,
+    ),
+    Rooms: ScriptedFamily(
+        "Rooms-N", rooms_reference_policy, rooms_reference_policy_init, lambda env: {"num_rooms": env.num_rooms},
+        lambda env_state: env_state.cell.astype(jnp.float32), _draw_rooms_task,
+        lambda env: (0.45 * env.width + 0.8, 2.6), 0.12,
+    ),
+}
