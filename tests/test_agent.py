@@ -121,7 +121,9 @@ def test_slow_critic_starts_as_the_critic_and_moves_by_the_ema_fraction(continuo
                                                   leaves(after.critic)):
             expected = (1 - fraction) * slow_old.astype(np.float64) + fraction * critic_new.astype(np.float64)
             np.testing.assert_allclose(slow_new, expected, rtol=1e-6, atol=1e-7)
-            gap = np.abs(critic_new - slow_old) > 1e-6
+            # the ratio is only well-conditioned in float32 where the parameter is small (LayerNorm scales
+            # sit at 1.0, where one ulp is ~1e-7, comparable to 0.02 * an Adam step of ~3e-5)
+            gap = (np.abs(critic_new - slow_old) > 1e-6) & (np.abs(slow_old) < 0.1)
             if gap.any():
                 moved += 1
                 ratio = (slow_new - slow_old)[gap] / (critic_new - slow_old)[gap]

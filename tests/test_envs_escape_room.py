@@ -6,10 +6,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 import mamba_rl.envs  # noqa: F401  (registers the ids)
-from mamba_rl.envs.core import GymnasiumFace
+from env_checks import (
+    assert_face_matches_functional,
+    check_registered_env,
+    held_out_tasks,
+    mean_meta_episode_return,
+    run_whole_meta_episode,
+)
 from mamba_rl.envs.escape_room import (
     EscapeRoom,
     EscapeRoomState,
@@ -20,7 +25,6 @@ from mamba_rl.envs.escape_room import (
 )
 from mamba_rl.envs.meta import MetaEpisodeFn
 from mamba_rl.envs.registry import make_functional, make_vector
-from mamba_rl.envs.vector import FunctionalVectorEnv
 
 KEY = jax.random.key(0)
 ENV = EscapeRoom()
@@ -175,26 +179,17 @@ def test_random_walks_leave_only_through_the_door():
 
 
 def test_gymnasium_face_agrees_with_the_functional_env_step_for_step():
-    env = EscapeRoom(sub_episode_length=40)
-    face = GymnasiumFace(env)
-    rng = np.random.default_rng(1)
-    task = face.sample_task(rng)
-    face.set_task(task)
-    obs, _ = face.reset(seed=0)
-    state = EscapeRoomState(jnp.asarray(obs))
-    for step in range(40):
-        action = rng.uniform(-2, 2, size=2).astype(np.float32)
-        obs, reward, terminated, truncated, _ = face.step(action)
-        state, expected_reward, _ = env.step(KEY, state, jnp.asarray(action), task)
-        np.testing.assert_allclose(obs, env.observe(state), atol=1e-6)
-        assert reward == pytest.approx(float(expected_reward), abs=1e-6)
-        assert not terminated
-        assert truncated == (step == 39)
+    assert_face_matches_functional(
+        EscapeRoom(sub_episode_length=40),
+        40,
+        lambda rng: rng.uniform(-2, 2, size=2).astype(np.float32),
+        start_state=lambda obs, task: EscapeRoomState(jnp.asarray(obs)),
+    )
 
 
 @pytest.mark.filterwarnings("ignore:.*Box observation space m:UserWarning")  # the plane is unbounded
 def test_gymnasium_checker_passes():
-    check_env(gymnasium.make("mamba_rl/EscapeRoom-v0").unwrapped, skip_render_check=False)
+    check_registered_env("mamba_rl/EscapeRoom-v0")
 
 
 def test_registered_ids_and_render():
@@ -212,36 +207,20 @@ def test_vector_env_runs_whole_meta_episodes():
     vector = make_vector("EscapeRoom", num_envs=4, seed=0)
     obs = vector.reset()
     assert obs.shape == (4, 4) and vector.meta_episode_length == 120
-    rng = np.random.default_rng(0)
-    for t in range(120):
-        batch = vector.step(rng.uniform(-1, 1, size=(4, 2)).astype(np.float32))
-        assert batch.is_last.all() == (t == 119)
+
+    def check_step(t, previous, batch):
         assert (batch.sub_episode == (t + 1 >= 60)).all()
         if t != 59:  # (at the boundary the obs is the next sub-episode's start)
             np.testing.assert_array_equal(batch.reward, np.linalg.norm(batch.obs[:, :2], axis=-1) > 1)
-    assert vector.step(np.zeros((4, 2), np.float32)).is_first.all()
 
-
-def _mean_return(policy, tasks, env=ENV):
-    """Mean meta-episode return of ``policy(policy_state, obs) -> (action, policy_state)`` on ``tasks``."""
-    meta = MetaEpisodeFn(env)
-    doors = jnp.asarray(np.stack([task.door_angle for task in tasks]))
-
-    def episode(door, key):
-        meta_state, obs = meta.reset(key, EscapeRoomTask(door))
-
-        def body(carry, step_key):
-            meta_state, obs, policy_state = carry
-            action, policy_state = policy(policy_state, obs)
-            meta_state, obs, reward, _, _ = meta.step(step_key, meta_state, action)
-            return (meta_state, obs, policy_state), reward
-
-        carry = (meta_state, obs, escape_room_reference_policy_init())
-        _, rewards = jax.lax.scan(body, carry, jax.random.split(key, meta.meta_episode_length))
-        return rewards.sum()
-
-    keys = jax.random.split(jax.random.key(7), len(tasks))
-    return float(jax.jit(jax.vmap(episode))(doors, keys).mean())
+    run_whole_meta_episode(
+        vector,
+        obs,
+        lambda rng: rng.uniform(-1, 1, size=(4, 2)).astype(np.float32),
+        119,
+        np.zeros((4, 2), np.float32),
+        check_step,
+    )
 
 
 def _forgetful(policy_state, obs):
@@ -254,10 +233,13 @@ def _forgetful(policy_state, obs):
 
 
 def test_reference_policy_finds_and_remembers_the_door():
-    held_out = FunctionalVectorEnv(MetaEpisodeFn(ENV), num_envs=1, seed=0).sample_tasks(200, seed=12345)
-    reference = _mean_return(escape_room_reference_policy, held_out)
-    forgetful = _mean_return(_forgetful, held_out)
-    straight_up = _mean_return(lambda state, obs: (jnp.array([0.0, 1.0]), state), held_out)
+    held_out = held_out_tasks(ENV, 200, seed=12345)
+    init = escape_room_reference_policy_init()
+    reference = mean_meta_episode_return(ENV, escape_room_reference_policy, init, held_out, seed=7)
+    forgetful = mean_meta_episode_return(ENV, _forgetful, init, held_out, seed=7)
+    straight_up = mean_meta_episode_return(
+        ENV, lambda state, obs: (jnp.array([0.0, 1.0]), state), init, held_out, seed=7
+    )
     # ~89 over 1000 tasks: ~38 in the search sub-episode (reach the end of the upper half, slide on average
     # a quarter of the arc) and ~51 in the second (straight to the door, ~9 steps); 80 is that less a margin
     assert reference >= 80.0

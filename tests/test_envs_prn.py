@@ -5,11 +5,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 import mamba_rl.envs  # noqa: F401  (registers the ids)
+from env_checks import (
+    assert_face_matches_functional,
+    assert_seeding_reproduces,
+    check_registered_env,
+    held_out_tasks,
+    mean_meta_episode_return,
+)
 from mamba_rl.envs.core import GymnasiumFace
-from mamba_rl.envs.meta import MetaEpisodeFn
 from mamba_rl.envs.point_robot import (
     PointRobotNavigation,
     PointRobotState,
@@ -17,7 +22,6 @@ from mamba_rl.envs.point_robot import (
     prn_reference_policy,
     prn_reference_policy_init,
 )
-from mamba_rl.envs.vector import FunctionalVectorEnv
 
 KEY = jax.random.key(0)
 UP_GOAL = PointRobotTask(goal=jnp.array([0.0, 1.0]))
@@ -70,22 +74,11 @@ def test_goals_lie_on_the_upper_half_unit_circle():
 
 
 def test_gymnasium_face_agrees_with_the_functional_env_step_for_step():
-    env = PointRobotNavigation(sub_episode_length=40)
-    face = GymnasiumFace(env)
-    rng = np.random.default_rng(1)
-    task = face.sample_task(rng)
-    face.set_task(task)
-    obs, _ = face.reset(seed=0)
-    state = env.reset(KEY, task)
-    np.testing.assert_allclose(obs, env.observe(state))
-    for step in range(40):
-        action = rng.uniform(-2, 2, size=2).astype(np.float32)  # also outside [-1, 1]
-        obs, reward, terminated, truncated, _ = face.step(action)
-        state, expected_reward, _ = env.step(KEY, state, jnp.asarray(action), task)
-        np.testing.assert_allclose(obs, env.observe(state), atol=1e-6)
-        assert reward == pytest.approx(float(expected_reward), abs=1e-6)
-        assert not terminated
-        assert truncated == (step == 39)
+    assert_face_matches_functional(
+        PointRobotNavigation(sub_episode_length=40),
+        40,
+        lambda rng: rng.uniform(-2, 2, size=2).astype(np.float32),  # also outside [-1, 1]
+    )
 
 
 def test_gymnasium_face_rejects_bad_actions():
@@ -106,12 +99,7 @@ def test_seeding_reproduces_tasks_and_trajectories():
         trajectory = [face.step(face.action_space.sample())[0] for _ in range(5)]
         return task, np.stack([obs] + trajectory)
 
-    task_a, traj_a = run(3)
-    task_b, traj_b = run(3)
-    task_c, _ = run(4)
-    np.testing.assert_array_equal(task_a, task_b)
-    np.testing.assert_array_equal(traj_a, traj_b)
-    assert not np.allclose(task_a, task_c)
+    assert_seeding_reproduces(run, 3, 4)
     rng_a, rng_b = np.random.default_rng(7), np.random.default_rng(7)
     face = GymnasiumFace(PointRobotNavigation())
     np.testing.assert_array_equal(face.sample_task(rng_a).goal, face.sample_task(rng_b).goal)
@@ -119,7 +107,7 @@ def test_seeding_reproduces_tasks_and_trajectories():
 
 @pytest.mark.filterwarnings("ignore:.*Box observation space m:UserWarning")  # PRN's plane is unbounded
 def test_gymnasium_checker_passes():
-    check_env(gymnasium.make("mamba_rl/PRN-v0").unwrapped, skip_render_check=False)
+    check_registered_env("mamba_rl/PRN-v0")
 
 
 def test_registered_id_forwards_kwargs():
@@ -138,30 +126,11 @@ def test_render_draws_goal_and_robot():
     assert (220, 40, 40) in colours and (120, 200, 120) in colours  # robot and goal are visible
 
 
-def _mean_return(policy, tasks, env):
-    """Mean meta-episode return of ``policy(policy_state, obs) -> (action, policy_state)`` on ``tasks``."""
-    meta = MetaEpisodeFn(env)
-    goals = jnp.asarray(np.stack([task.goal for task in tasks]))
-
-    def episode(goal):
-        meta_state, obs = meta.reset(KEY, PointRobotTask(goal))
-
-        def body(carry, _):
-            meta_state, obs, policy_state = carry
-            action, policy_state = policy(policy_state, obs)
-            meta_state, obs, reward, _, _ = meta.step(KEY, meta_state, action)
-            return (meta_state, obs, policy_state), reward
-
-        _, rewards = jax.lax.scan(body, (meta_state, obs, prn_reference_policy_init()), None, meta.meta_episode_length)
-        return rewards.sum()
-
-    return float(jax.jit(jax.vmap(episode))(goals).mean())
-
-
 def test_reference_policy_is_near_bayes_optimal_and_beats_a_task_blind_policy():
     env = PointRobotNavigation()
-    held_out = FunctionalVectorEnv(MetaEpisodeFn(env), num_envs=1, seed=0).sample_tasks(200, seed=12345)
-    reference = _mean_return(prn_reference_policy, held_out, env)
-    straight_up = _mean_return(lambda state, obs: (jnp.array([0.0, 1.0]), state), held_out, env)
+    held_out = held_out_tasks(env, 200, seed=12345)
+    init = prn_reference_policy_init()
+    reference = mean_meta_episode_return(env, prn_reference_policy, init, held_out)
+    straight_up = mean_meta_episode_return(env, lambda state, obs: (jnp.array([0.0, 1.0]), state), init, held_out)
     assert reference >= 200.0
     assert straight_up < 0.5 * reference

@@ -8,10 +8,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 import mamba_rl.envs  # noqa: F401  (registers the ids)
-from mamba_rl.envs.core import GymnasiumFace
+from env_checks import (
+    assert_face_matches_functional,
+    check_registered_env,
+    held_out_tasks,
+    meta_episode_returns,
+    run_whole_meta_episode,
+)
 from mamba_rl.envs.meta import MetaEpisodeFn
 from mamba_rl.envs.registry import make_functional, make_vector
 from mamba_rl.envs.rooms import (
@@ -23,7 +28,6 @@ from mamba_rl.envs.rooms import (
     rooms_reference_policy,
     rooms_reference_policy_init,
 )
-from mamba_rl.envs.vector import FunctionalVectorEnv
 
 KEY = jax.random.key(0)
 STAY, UP, RIGHT, DOWN, LEFT = range(5)
@@ -132,27 +136,12 @@ def test_one_room_pays_its_goal_every_step():
 
 
 def test_gymnasium_face_agrees_with_the_functional_env_step_for_step():
-    env = Rooms(num_rooms=2, sub_episode_length=60)
-    face = GymnasiumFace(env)
-    rng = np.random.default_rng(1)
-    task = face.sample_task(rng)
-    face.set_task(task)
-    obs, _ = face.reset(seed=0)
-    state = env.reset(KEY, task)
-    np.testing.assert_allclose(obs, env.observe(state))
-    for step in range(60):
-        action = rng.integers(0, 5)
-        obs, reward, terminated, truncated, _ = face.step(action)
-        state, expected_reward, _ = env.step(KEY, state, jnp.array(action), task)
-        np.testing.assert_allclose(obs, env.observe(state), atol=1e-6)
-        assert reward == pytest.approx(float(expected_reward), abs=1e-6)
-        assert not terminated
-        assert truncated == (step == 59)
+    assert_face_matches_functional(Rooms(num_rooms=2, sub_episode_length=60), 60, lambda rng: rng.integers(0, 5))
 
 
 @pytest.mark.filterwarnings("ignore:.*Box observation space m:UserWarning")  # observation_space_of is unbounded
 def test_gymnasium_checker_passes():
-    check_env(gymnasium.make("mamba_rl/Rooms3-v0").unwrapped, skip_render_check=False)
+    check_registered_env("mamba_rl/Rooms3-v0")
 
 
 def test_ids_for_one_to_eight_rooms_and_the_num_rooms_kwarg():
@@ -178,32 +167,18 @@ def test_vector_env_runs_whole_meta_episodes():
     vector = make_vector("Rooms-3", num_envs=4, seed=0)
     obs = vector.reset()
     assert obs.shape == (4, 4) and vector.discrete and vector.action_dim == 5
-    rng = np.random.default_rng(0)
-    for t in range(vector.meta_episode_length):
-        batch = vector.step(rng.integers(0, 5, size=4))
+
+    def check_step(t, previous, batch):
         assert (np.isclose(batch.reward, -0.1) | np.isclose(batch.reward, 1.0)).all()
-        assert batch.is_last.all() == (t == 199)
-    assert vector.step(np.eye(5, dtype=np.float32)[[0, 1, 2, 3]]).is_first.all()  # one-hot actions work too
 
-
-def _returns(policy, init, tasks, env=ENV):
-    """Meta-episode returns f32[len(tasks)] of ``policy(policy_state, obs) -> (action, policy_state)``."""
-    meta = MetaEpisodeFn(env)
-    corners = jnp.asarray(np.stack([task.goal_corners for task in tasks]))
-
-    def episode(goal_corners):
-        meta_state, obs = meta.reset(KEY, RoomsTask(goal_corners))
-
-        def body(carry, _):
-            meta_state, obs, policy_state = carry
-            action, policy_state = policy(policy_state, obs)
-            meta_state, obs, reward, _, _ = meta.step(KEY, meta_state, action)
-            return (meta_state, obs, policy_state), reward
-
-        _, rewards = jax.lax.scan(body, (meta_state, obs, init), None, meta.meta_episode_length)
-        return rewards.sum()
-
-    return np.asarray(jax.jit(jax.vmap(episode))(corners))
+    run_whole_meta_episode(
+        vector,
+        obs,
+        lambda rng: rng.integers(0, 5, size=4),
+        199,
+        np.eye(5, dtype=np.float32)[[0, 1, 2, 3]],  # one-hot actions work too
+        check_step,
+    )
 
 
 def _forgetful(policy_state, obs):
@@ -214,11 +189,15 @@ def _forgetful(policy_state, obs):
 
 
 def test_reference_policy_searches_then_remembers_the_goals():
-    held_out = FunctionalVectorEnv(MetaEpisodeFn(ENV), num_envs=1, seed=0).sample_tasks(200, seed=12345)
+    held_out = held_out_tasks(ENV, 200, seed=12345)
     init = rooms_reference_policy_init(3)
-    reference = _returns(functools.partial(rooms_reference_policy, num_rooms=3), init, held_out)
-    forgetful = _returns(_forgetful, init, held_out)
-    always_right = _returns(lambda state, obs: (jnp.array(RIGHT), state), init, held_out)
+    reference = np.asarray(
+        meta_episode_returns(ENV, functools.partial(rooms_reference_policy, num_rooms=3), init, held_out)
+    )
+    forgetful = np.asarray(meta_episode_returns(ENV, _forgetful, init, held_out))
+    always_right = np.asarray(
+        meta_episode_returns(ENV, lambda state, obs: (jnp.array(RIGHT), state), init, held_out)
+    )
     # Exact bounds for this script on Rooms-3: sub-episode 1 finds the last goal by step 31 at worst (corners
     # 1, 3, 5, 7 steps into a room; 12 steps through rooms 1 and 2 at worst) and sub-episode 2 by step 19
     # (8 steps a room, then 1 or 3): every task returns >= 151.6; the mean is ~160.4 (the paper: ~156-159)

@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from env_checks import assert_seeding_reproduces
 from mamba_rl.envs.core import FunctionalEnv, GymnasiumFace
 from mamba_rl.envs.meta import MetaEpisodeFn
 from mamba_rl.envs.point_robot import PointRobotNavigation
@@ -93,12 +94,7 @@ def test_same_seed_same_tasks_and_trajectories(make):
         observations += [vector.step(a).obs for a in actions]
         return goals(vector.current_tasks()), np.stack(observations)
 
-    tasks_a, obs_a = run(1)
-    tasks_b, obs_b = run(1)
-    tasks_c, _ = run(2)
-    np.testing.assert_array_equal(tasks_a, tasks_b)
-    np.testing.assert_array_equal(obs_a, obs_b)
-    assert not np.allclose(tasks_a, tasks_c)
+    tasks_a, _ = assert_seeding_reproduces(run, 1, 2)
     assert len({tuple(g) for g in tasks_a}) == N  # the envs do not share a task
 
 

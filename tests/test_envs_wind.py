@@ -5,11 +5,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 import mamba_rl.envs  # noqa: F401  (registers the ids)
-from mamba_rl.envs.core import GymnasiumFace
-from mamba_rl.envs.meta import MetaEpisodeFn
+from env_checks import (
+    assert_face_matches_functional,
+    check_registered_env,
+    held_out_tasks,
+    mean_meta_episode_return,
+    run_whole_meta_episode,
+)
 from mamba_rl.envs.point_robot import (
     PointRobotNavigation,
     PointRobotState,
@@ -19,7 +23,6 @@ from mamba_rl.envs.point_robot import (
 )
 from mamba_rl.envs.point_robot_wind import PointRobotWind, prn_wind_reference_policy
 from mamba_rl.envs.registry import make_functional, make_vector
-from mamba_rl.envs.vector import FunctionalVectorEnv
 
 KEY = jax.random.key(0)
 UP_GOAL = PointRobotTask(goal=jnp.array([0.0, 1.0]))
@@ -97,28 +100,22 @@ def test_seeding_reproduces_windy_trajectories():
 
 
 def test_gymnasium_face_agrees_with_the_functional_env_step_for_step():
-    env = PointRobotWind(sub_episode_length=40)
-    face = GymnasiumFace(env)
-    rng = np.random.default_rng(1)
-    task = face.sample_task(rng)
-    face.set_task(task)
-    obs, _ = face.reset(seed=0)
-    state = PointRobotState(jnp.asarray(obs))  # PRN starts at the origin
-    np.testing.assert_array_equal(obs, [0.0, 0.0])
-    for step in range(40):
-        action = rng.uniform(-2, 2, size=2).astype(np.float32)
-        _, step_key = jax.random.split(face._key)  # the face's next step key (its key schedule)
-        obs, reward, terminated, truncated, _ = face.step(action)
-        state, expected_reward, _ = env.step(step_key, state, jnp.asarray(action), task)
-        np.testing.assert_allclose(obs, env.observe(state), atol=1e-6)
-        assert reward == pytest.approx(float(expected_reward), abs=1e-6)
-        assert not terminated
-        assert truncated == (step == 39)
+    def start_at_origin(obs, task):
+        np.testing.assert_array_equal(obs, [0.0, 0.0])
+        return PointRobotState(jnp.asarray(obs))  # PRN starts at the origin
+
+    assert_face_matches_functional(
+        PointRobotWind(sub_episode_length=40),
+        40,
+        lambda rng: rng.uniform(-2, 2, size=2).astype(np.float32),
+        start_state=start_at_origin,
+        step_key=lambda face: jax.random.split(face._key)[1],  # the face's next step key (its key schedule)
+    )
 
 
 @pytest.mark.filterwarnings("ignore:.*Box observation space m:UserWarning")  # the plane is unbounded
 def test_gymnasium_checker_passes():
-    check_env(gymnasium.make("mamba_rl/PRN-Wind-v0").unwrapped, skip_render_check=False)
+    check_registered_env("mamba_rl/PRN-Wind-v0")
 
 
 def test_registered_ids_and_kwargs():
@@ -133,45 +130,30 @@ def test_vector_env_runs_whole_meta_episodes():
     vector = make_vector("mamba_rl/PRN-Wind-v0", num_envs=4, seed=0)
     obs = vector.reset()
     assert obs.shape == (4, 4) and vector.meta_episode_length == 300
-    rng = np.random.default_rng(0)
-    for t in range(vector.meta_episode_length):
-        previous = obs
-        batch = vector.step(rng.uniform(-1, 1, size=(4, 2)).astype(np.float32))
-        obs = batch.obs
+
+    def check_step(t, previous, batch):
         if t % 100 != 99:  # within a sub-episode: a step moves at most 0.1 per axis
-            assert np.abs(obs[:, :2] - previous[:, :2]).max() <= 0.1 + 1e-6
-        assert batch.is_last.all() == (t == 299)
-    assert vector.step(np.zeros((4, 2), np.float32)).is_first.all()
+            assert np.abs(batch.obs[:, :2] - previous[:, :2]).max() <= 0.1 + 1e-6
 
-
-def _mean_return(env, policy, tasks):
-    """Mean meta-episode return of ``policy(policy_state, obs) -> (action, policy_state)`` on ``tasks``."""
-    meta = MetaEpisodeFn(env)
-    goals = jnp.asarray(np.stack([task.goal for task in tasks]))
-
-    def episode(goal, key):
-        meta_state, obs = meta.reset(key, PointRobotTask(goal))
-
-        def body(carry, step_key):
-            meta_state, obs, policy_state = carry
-            action, policy_state = policy(policy_state, obs)
-            meta_state, obs, reward, _, _ = meta.step(step_key, meta_state, action)
-            return (meta_state, obs, policy_state), reward
-
-        carry = (meta_state, obs, prn_reference_policy_init())
-        _, rewards = jax.lax.scan(body, carry, jax.random.split(key, meta.meta_episode_length))
-        return rewards.sum()
-
-    keys = jax.random.split(jax.random.key(7), len(tasks))
-    return float(jax.jit(jax.vmap(episode))(goals, keys).mean())
+    run_whole_meta_episode(
+        vector,
+        obs,
+        lambda rng: rng.uniform(-1, 1, size=(4, 2)).astype(np.float32),
+        299,
+        np.zeros((4, 2), np.float32),
+        check_step,
+    )
 
 
 def test_reference_policy_copes_with_the_wind_and_beats_task_blind_behaviour():
     env = PointRobotWind()
-    held_out = FunctionalVectorEnv(MetaEpisodeFn(env), num_envs=1, seed=0).sample_tasks(200, seed=12345)
-    reference = _mean_return(env, prn_wind_reference_policy, held_out)
-    windless_script = _mean_return(env, prn_reference_policy, held_out)
-    straight_up = _mean_return(env, lambda state, obs: (jnp.array([0.0, 1.0]), state), held_out)
+    held_out = held_out_tasks(env, 200, seed=12345)
+    init = prn_reference_policy_init()
+    reference = mean_meta_episode_return(env, prn_wind_reference_policy, init, held_out, seed=7)
+    windless_script = mean_meta_episode_return(env, prn_reference_policy, init, held_out, seed=7)
+    straight_up = mean_meta_episode_return(
+        env, lambda state, obs: (jnp.array([0.0, 1.0]), state), init, held_out, seed=7
+    )
     # ~249 over 1000 tasks (PRN's script gets ~263 without wind): the goal is found in the first sub-episode
     # and the next two are spent almost entirely on it; 220 leaves room for sampling noise only
     assert reference >= 220.0
