@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -103,6 +104,9 @@ class ConfigError(ValueError):
 # Per-environment defaults from the reference configs (DESIGN section 5).
 ENV_DEFAULTS: dict[str, dict[str, Any]] = {
     "PRN": dict(train_ratio=0.01, imag_horizon=2, encoder_layers=4),
+    "PRN-Wind": dict(train_ratio=0.2, imag_horizon=10, encoder_layers=4),
+    "EscapeRoom": dict(train_ratio=0.2, imag_horizon=10, encoder_layers=4),
+    "Rooms": dict(train_ratio=0.1, imag_horizon=2, encoder_layers=4),
 }
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -119,9 +123,11 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 
 def canonical_env_key(env_id: str) -> str:
-    """'mamba_rl/PRN-v0' and 'PRN' share the same defaults."""
+    """The ENV_DEFAULTS key of an id or alias: 'mamba_rl/PRN-v0' and 'PRN' -> 'PRN'; 'Rooms-3' and
+    'mamba_rl/Rooms3-v0' -> 'Rooms'."""
     name = env_id.split("/")[-1]
-    return name.split("-v")[0] if "-v" in name else name
+    name = name.rsplit("-v", 1)[0] if re.search(r"-v\d+$", name) else name
+    return "Rooms" if re.fullmatch(r"Rooms-?\d*", name) else name
 
 
 def parse_value(name: str, text: str) -> Any:

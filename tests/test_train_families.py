@@ -1,0 +1,35 @@
+"""A tiny MAMBA run per environment family completes, evaluates, and uses that family's action space."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from mamba_rl.config import make_config
+from mamba_rl.evaluate import load_policy
+from mamba_rl.train import train
+
+TINY = {"deter": 32, "hidden": 16, "stoch": 4, "classes": 4, "units": 16, "encoder_units": 32,
+        "encoder_layers": 1, "batch_size": 2, "imag_starts": 8, "wm_indices": 8, "num_envs": 2,
+        "prefill_episodes": 2, "pretrain_updates": 2, "train_ratio": 0.5, "eval_tasks": 3, "eval_every": 10_000,
+        "tensorboard": False, "imag_horizon": 3}
+
+
+@pytest.mark.parametrize("env_id, expect_discrete", [("PRN-Wind", False), ("EscapeRoom", False), ("Rooms-3", True)])
+def test_tiny_training_run_per_family(tmp_path, env_id, expect_discrete):
+    env_kwargs = {"sub_episode_length": 8, "num_sub_episodes": 2}
+    config = make_config("mamba", env_id, {"steps": 64, "env_kwargs": env_kwargs, **TINY})
+    summary = train(config, tmp_path / "run", progress=False)
+    assert summary["episodes"] == 3 and {"sub1_mean", "sub2_mean"} <= set(summary)
+    assert json.loads((tmp_path / "run" / "eval_final.json").read_text())["env_steps"] >= 64
+    policy = load_policy(tmp_path / "run", "latest")
+    assert policy.agent.discrete is expect_discrete
+    assert policy.agent.reinforce is expect_discrete  # actor_grad=auto: REINFORCE only for discrete actions
+    obs = np.zeros((2, policy.agent.obs_dim), np.float32)
+    actions = policy.act(obs, np.ones(2, bool))
+    if expect_discrete:
+        assert actions.shape == (2,) and set(actions.tolist()) <= set(range(5))
+    else:
+        assert actions.shape == (2, 2) and np.all(np.abs(actions) <= 1.0)
