@@ -26,7 +26,7 @@ from mamba_rl.train import train
 
 
 def scripted_returns(config, episodes: int = 100) -> dict[str, float]:
-    """Mean held-out return of the scripted reference policy and of a task-ignoring one (straight up)."""
+    """Mean held-out return of the scripted reference policy and of a task-ignoring one (go to (0, 1), stay)."""
     env = make_env(config, episodes, HELD_OUT_SEED)
     tasks = env.sample_tasks(episodes, HELD_OUT_SEED)
     step_fn = jax.jit(jax.vmap(lambda s, o: prn_reference_policy(s, o, sub_episode_length=env.sub_episode_length)))
@@ -41,8 +41,13 @@ def scripted_returns(config, episodes: int = 100) -> dict[str, float]:
     carry_init = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (episodes, *x.shape)),
                                         prn_reference_policy_init())
     ref = run_meta_episodes(env, tasks, reference, carry_init)
-    straight_up = run_meta_episodes(env, tasks, lambda c, o, f: (np.tile([[0.0, 1.0]], (episodes, 1)), c), None)
-    return {"reference_policy": float(ref.returns.mean()), "task_ignoring_policy": float(straight_up.returns.mean())}
+    top = np.array([0.0, 1.0])  # the arc's midpoint: the best single point for a policy that ignores the task
+
+    def go_to_top(carry, obs, is_first):
+        return np.clip((top - obs[:, :2]) / 0.1, -1.0, 1.0).astype(np.float32), carry
+
+    ignoring = run_meta_episodes(env, tasks, go_to_top, None)
+    return {"reference_policy": float(ref.returns.mean()), "task_ignoring_policy": float(ignoring.returns.mean())}
 
 
 def write_curve(out: Path, config) -> dict:
