@@ -5,6 +5,8 @@ from mamba_rl.envs.escape_room import EscapeRoom, escape_room_reference_policy, 
 from mamba_rl.envs.meta import MetaEpisode, MetaEpisodeFn, MetaState
 from mamba_rl.envs.point_robot import PointRobotNavigation, prn_reference_policy, prn_reference_policy_init
 from mamba_rl.envs.point_robot_wind import PointRobotWind, prn_wind_reference_policy, prn_wind_reference_policy_init
+from mamba_rl.envs.reacher import ReacherN
+from mamba_rl.envs.reacher_policy import ReacherReferencePolicy
 from mamba_rl.envs.registry import list_envs, make_functional, make_vector
 from mamba_rl.envs.rooms import Rooms, rooms_reference_policy, rooms_reference_policy_init
 from mamba_rl.envs.vector import FunctionalVectorEnv, GymnasiumVectorEnv, StepBatch, VectorMetaEnv
@@ -21,6 +23,8 @@ __all__ = [
     "MetaState",
     "PointRobotNavigation",
     "PointRobotWind",
+    "ReacherN",
+    "ReacherReferencePolicy",
     "Rooms",
     "StepBatch",
     "VectorMetaEnv",

@@ -5,6 +5,10 @@ plus a short alias such as ``PRN``). ``make_vector`` takes the fast functional p
 otherwise wraps ANY registered Gymnasium id whose env implements the ``MetaEnv`` protocol (``sample_task`` /
 ``set_task``), so user environments work with no change to the library.
 
+Reacher-N (``mamba_rl/Reacher{N}-v0``, alias ``Reacher-N``) is a built-in Gymnasium-only family: it runs on
+dm_control's MuJoCo physics, so it always takes the Gymnasium path and needs the ``mujoco`` extra. Its ids are
+registered and listed without dm_control (constructing the env then names the install command).
+
 For a plain Gymnasium user env, K and T come from the kwargs ``num_sub_episodes`` / ``sub_episode_length``
 or, when absent, from the env's attributes of those names. Those two kwargs are also forwarded to the env's
 constructor when it accepts them.
@@ -24,6 +28,14 @@ from mamba_rl.envs.escape_room import EscapeRoom
 from mamba_rl.envs.meta import MetaEpisodeFn
 from mamba_rl.envs.point_robot import PointRobotNavigation
 from mamba_rl.envs.point_robot_wind import PointRobotWind
+from mamba_rl.envs.reacher import (
+    INSTALL_HINT,
+    NUM_SUB_EPISODES,
+    default_sub_episode_length,
+    dm_control_available,
+    reacher_action_space,
+    reacher_observation_space,
+)
 from mamba_rl.envs.rooms import Rooms
 from mamba_rl.envs.vector import FunctionalVectorEnv, GymnasiumVectorEnv, VectorMetaEnv
 
@@ -38,6 +50,7 @@ class EnvEntry(NamedTuple):
 
 _FUNCTIONAL: dict[str, EnvEntry] = {}  # Gymnasium id -> entry
 _ALIASES: dict[str, str] = {}  # short alias -> Gymnasium id
+_GYMNASIUM_ONLY: dict[str, dict[str, Any]] = {}  # built-in Gymnasium-only id -> its `mamba-rl envs` row
 
 
 def register_functional(gym_id: str, alias: str, make: Callable[..., FunctionalEnv]) -> None:
@@ -46,6 +59,14 @@ def register_functional(gym_id: str, alias: str, make: Callable[..., FunctionalE
     _ALIASES[alias] = gym_id
     if gym_id not in gymnasium.registry:
         gymnasium.register(id=gym_id, entry_point=_gymnasium_creator(make), disable_env_checker=True)
+
+
+def register_gymnasium_only(gym_id: str, alias: str, entry_point: str, row: dict[str, Any], **kwargs: Any) -> None:
+    """Register a built-in family that has no functional form (``row``: what ``list_envs`` shows for it)."""
+    _GYMNASIUM_ONLY[gym_id] = {"id": gym_id, "alias": alias, **row}
+    _ALIASES[alias] = gym_id
+    if gym_id not in gymnasium.registry:
+        gymnasium.register(id=gym_id, entry_point=entry_point, kwargs=kwargs, disable_env_checker=True)
 
 
 def _gymnasium_creator(make: Callable[..., FunctionalEnv]) -> Callable[..., gymnasium.Env]:
@@ -60,7 +81,10 @@ def _canonical_id(env_id: str) -> str:
 
 
 def _known_ids_message(env_id: str) -> str:
-    ours = ", ".join(f"{entry.gym_id} (alias {entry.alias})" for entry in _FUNCTIONAL.values())
+    ours = ", ".join(
+        [f"{entry.gym_id} (alias {entry.alias})" for entry in _FUNCTIONAL.values()]
+        + [f"{row['id']} (alias {row['alias']})" for row in _GYMNASIUM_ONLY.values()]
+    )
     return (
         f"unknown environment id {env_id!r}. Known ids: {ours}. Any registered Gymnasium id whose env "
         "implements the MetaEnv protocol (sample_task(rng), set_task(task)) also works: register it with "
@@ -109,6 +133,7 @@ def make_vector(
     **env_kwargs: Any,
 ) -> VectorMetaEnv:
     """``num_envs`` meta-environments of ``env_id``: functional when possible, else over Gymnasium."""
+    env_id = _canonical_id(env_id)
     functional = make_functional(env_id, **env_kwargs)
     if functional is not None:
         return FunctionalVectorEnv(MetaEpisodeFn(functional, reward_in_obs, time_in_obs), num_envs, seed)
@@ -133,7 +158,10 @@ def make_vector(
 
 
 def list_envs() -> list[dict[str, Any]]:
-    """One dict per built-in family: id, alias, observation_space, action_space, T, K, description."""
+    """One dict per built-in family: id, alias, observation_space, action_space, T, K, description.
+
+    The functional families come first, then the Gymnasium-only ones (listed even without their extra).
+    """
     rows = []
     for entry in _FUNCTIONAL.values():
         env = entry.make()
@@ -148,6 +176,7 @@ def list_envs() -> list[dict[str, Any]]:
                 "description": env.description,
             }
         )
+    rows.extend(dict(row) for row in _GYMNASIUM_ONLY.values())
     return rows
 
 
@@ -157,4 +186,22 @@ register_functional("mamba_rl/EscapeRoom-v0", "EscapeRoom", EscapeRoom)
 for _num_rooms in range(1, 9):  # Rooms-N, N = 1..8; Rooms(num_rooms=...) builds any other N
     register_functional(
         f"mamba_rl/Rooms{_num_rooms}-v0", f"Rooms-{_num_rooms}", functools.partial(Rooms, num_rooms=_num_rooms)
+    )
+
+
+_REACHER_EXTRA_NOTE = "" if dm_control_available() else f" [needs {INSTALL_HINT}]"
+for _num_goals in range(1, 5):  # Reacher-N, N = 1..4; ReacherN(num_goals=...) builds any other N
+    register_gymnasium_only(
+        f"mamba_rl/Reacher{_num_goals}-v0",
+        f"Reacher-{_num_goals}",
+        "mamba_rl.envs.reacher:ReacherN",
+        {
+            "observation_space": str(reacher_observation_space()),
+            "action_space": str(reacher_action_space()),
+            "T": default_sub_episode_length(_num_goals),
+            "K": NUM_SUB_EPISODES,
+            "description": f"two-link arm finds {_num_goals} hidden goal(s) in order (dm_control reacher)"
+            + _REACHER_EXTRA_NOTE,
+        },
+        num_goals=_num_goals,
     )
