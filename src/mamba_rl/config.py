@@ -107,6 +107,7 @@ ENV_DEFAULTS: dict[str, dict[str, Any]] = {
     "PRN-Wind": dict(train_ratio=0.2, imag_horizon=10, encoder_layers=4),
     "EscapeRoom": dict(train_ratio=0.2, imag_horizon=10, encoder_layers=4),
     "Rooms": dict(train_ratio=0.1, imag_horizon=2, encoder_layers=4),
+    "Reacher": dict(train_ratio=0.03, encoder_layers=2, model_lr=2e-4, actor_lr=6e-5, critic_lr=6e-5),
 }
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -124,10 +125,11 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 def canonical_env_key(env_id: str) -> str:
     """The ENV_DEFAULTS key of an id or alias: 'mamba_rl/PRN-v0' and 'PRN' -> 'PRN'; 'Rooms-3' and
-    'mamba_rl/Rooms3-v0' -> 'Rooms'."""
+    'mamba_rl/Rooms3-v0' -> 'Rooms' (likewise Reacher-N)."""
     name = env_id.split("/")[-1]
     name = name.rsplit("-v", 1)[0] if re.search(r"-v\d+$", name) else name
-    return "Rooms" if re.fullmatch(r"Rooms-?\d*", name) else name
+    family = re.fullmatch(r"(Rooms|Reacher)-?\d*", name)
+    return family.group(1) if family else name
 
 
 def parse_value(name: str, text: str) -> Any:
