@@ -252,7 +252,8 @@ class Trainer:
                     next_log += c.log_every
                     elapsed = max(time.time() - start_time, 1e-9)
                     logged = {k: float(np.mean(v)) for k, v in metric_sums.items()}
-                    logged.update({"wall_time": self.wall_time(), "train/updates": self.updates, "train/replay_episodes": self.replay.num_episodes,
+                    logged.update({"wall_time": self.wall_time(), "train/updates": self.updates,
+                                   "train/replay_episodes": self.replay.num_episodes,
                                    "train/steps_per_second": (self.env_steps - start_steps) / elapsed,
                                    "train/wm_horizon": wm_horizon(c, self.env_steps, self.full_length)})
                     self.logger.log(self.env_steps, logged)
