@@ -144,6 +144,18 @@ def _goal_from_reading(position: jax.Array, distance: jax.Array) -> jax.Array:
     return jnp.stack([jnp.cos(theta), jnp.sin(theta)])
 
 
+def _remember_goal(policy_state: PRNPolicyState, obs: jax.Array, sub_episode_length: int):
+    """(new_sub_episode, goal_known, goal): the first positive reward pins the goal exactly (reward = 1 - distance,
+    goal on the unit circle). A reward read on the first step of a sub-episode belongs to the previous
+    sub-episode's last position, so it is ignored."""
+    position, last_reward = obs[:2], obs[2]
+    new_sub_episode = policy_state.steps % sub_episode_length == 0
+    discovered = ~policy_state.goal_known & ~new_sub_episode & (last_reward > 0)
+    goal_known = policy_state.goal_known | discovered
+    goal = jnp.where(discovered, _goal_from_reading(position, 1.0 - last_reward), policy_state.goal)
+    return new_sub_episode, goal_known, goal
+
+
 def prn_reference_policy(
     policy_state: PRNPolicyState,
     obs: jax.Array,
@@ -160,12 +172,8 @@ def prn_reference_policy(
     sub-episode. Sub-episode boundaries are counted with ``sub_episode_length``. Pure; ``key`` is unused.
     """
     del key
-    position, last_reward = obs[:2], obs[2]
-    new_sub_episode = policy_state.steps % sub_episode_length == 0
-    # a reward read on the first step of a sub-episode belongs to the previous sub-episode's last position
-    discovered = ~policy_state.goal_known & ~new_sub_episode & (last_reward > 0)
-    goal_known = policy_state.goal_known | discovered
-    goal = jnp.where(discovered, _goal_from_reading(position, 1.0 - last_reward), policy_state.goal)
+    position = obs[:2]
+    new_sub_episode, goal_known, goal = _remember_goal(policy_state, obs, sub_episode_length)
 
     sweep_angle = jnp.where(new_sub_episode, 0.0, policy_state.sweep_angle)
     sweep_point = jnp.stack([jnp.cos(sweep_angle), jnp.sin(sweep_angle)])

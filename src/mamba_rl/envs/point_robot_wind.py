@@ -26,7 +26,7 @@ from mamba_rl.envs.point_robot import (
     PointRobotTask,
     PRNPolicyState,
     _action_towards,
-    _goal_from_reading,
+    _remember_goal,
     prn_reference_policy_init,
 )
 
@@ -82,11 +82,8 @@ def prn_wind_reference_policy(
     ``obs`` = [x, y, last_reward, ...]. Pure; ``key`` is unused.
     """
     del key
-    position, last_reward = obs[:2], obs[2]
-    new_sub_episode = policy_state.steps % sub_episode_length == 0
-    discovered = ~policy_state.goal_known & ~new_sub_episode & (last_reward > 0)
-    goal_known = policy_state.goal_known | discovered
-    goal = jnp.where(discovered, _goal_from_reading(position, 1.0 - last_reward), policy_state.goal)
+    position = obs[:2]
+    new_sub_episode, goal_known, goal = _remember_goal(policy_state, obs, sub_episode_length)
 
     sweep_angle = jnp.where(new_sub_episode, 0.0, policy_state.sweep_angle)
     sweep_point = _SWEEP_RADIUS * jnp.stack([jnp.cos(sweep_angle), jnp.sin(sweep_angle)])
