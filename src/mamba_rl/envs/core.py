@@ -62,6 +62,14 @@ class FunctionalEnv(abc.ABC):
         raise NotImplementedError(f"{type(self).__name__} has no render(state, task); implement it to render.")
 
 
+def check_episode_lengths(sub_episode_length: int, num_sub_episodes: int) -> None:
+    """ValueError unless T >= 1 and K >= 1 (shared by every family's constructor)."""
+    if sub_episode_length < 1 or num_sub_episodes < 1:
+        raise ValueError(
+            f"sub_episode_length and num_sub_episodes must be >= 1, got {sub_episode_length}, {num_sub_episodes}"
+        )
+
+
 def observation_space_of(env: FunctionalEnv) -> gymnasium.spaces.Box:
     """The Gymnasium observation space of a functional env (unbounded flat float32 vector)."""
     return gymnasium.spaces.Box(-np.inf, np.inf, shape=(env.obs_dim,), dtype=np.float32)

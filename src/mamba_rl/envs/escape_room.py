@@ -32,9 +32,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mamba_rl.envs.core import FunctionalEnv
+from mamba_rl.envs.core import FunctionalEnv, check_episode_lengths
+from mamba_rl.envs.point_robot import STEP_SCALE, _action_towards  # same point-robot action scale
 
-STEP_SCALE = 0.1  # displacement per unit of (clipped) action
 ROOM_RADIUS = 1.0
 DOOR_WIDTH = jnp.pi / 8  # angular width of the door (= its arc length on the unit wall)
 INSIDE_STOP = 0.99  # a blocked exit ends at this radius
@@ -91,10 +91,7 @@ class EscapeRoom(FunctionalEnv):
     description = "Escape Room: find the door (width pi/8, upper half) in a circular wall; reward 1 outside"
 
     def __init__(self, sub_episode_length: int = 60, num_sub_episodes: int = 2):
-        if sub_episode_length < 1 or num_sub_episodes < 1:
-            raise ValueError(
-                f"sub_episode_length and num_sub_episodes must be >= 1, got {sub_episode_length}, {num_sub_episodes}"
-            )
+        check_episode_lengths(sub_episode_length, num_sub_episodes)
         self.sub_episode_length = int(sub_episode_length)
         self.num_sub_episodes = int(num_sub_episodes)
 
@@ -195,12 +192,6 @@ def escape_room_reference_policy_init() -> EscapeRoomPolicyState:
         door_known=jnp.array(False),
         door_angle=jnp.array(0.0, jnp.float32),
     )
-
-
-def _action_towards(position: jax.Array, target: jax.Array) -> jax.Array:
-    """The action that gets closest to ``target`` in one step (full speed along the clipped box)."""
-    wanted = (target - position) / STEP_SCALE  # f32[2], in action units
-    return wanted / jnp.maximum(jnp.max(jnp.abs(wanted)), 1.0)
 
 
 def _unit(angle: jax.Array) -> jax.Array:

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mamba_rl.envs.core import FunctionalEnv
+from mamba_rl.envs.core import FunctionalEnv, check_episode_lengths
 
 STEP_SCALE = 0.1  # displacement per unit of (clipped) action
 
@@ -42,10 +42,7 @@ class PointRobotNavigation(FunctionalEnv):
     def __init__(self, goal_radius: float = 0.2, sub_episode_length: int = 100, num_sub_episodes: int = 3):
         if goal_radius <= 0:
             raise ValueError(f"goal_radius must be > 0, got {goal_radius}")
-        if sub_episode_length < 1 or num_sub_episodes < 1:
-            raise ValueError(
-                f"sub_episode_length and num_sub_episodes must be >= 1, got {sub_episode_length}, {num_sub_episodes}"
-            )
+        check_episode_lengths(sub_episode_length, num_sub_episodes)
         self.goal_radius = float(goal_radius)
         self.sub_episode_length = int(sub_episode_length)
         self.num_sub_episodes = int(num_sub_episodes)

@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mamba_rl.envs.core import FunctionalEnv
+from mamba_rl.envs.core import FunctionalEnv, check_episode_lengths
 
 ROOM_SIZE = 3
 ROOM_PITCH = 6  # columns from one room's left edge to the next one's: 3 room columns + 3 corridor columns
@@ -86,10 +86,7 @@ class Rooms(FunctionalEnv):
     def __init__(self, num_rooms: int = 3, sub_episode_length: int = 100, num_sub_episodes: int = 2):
         if num_rooms < 1:
             raise ValueError(f"num_rooms must be >= 1, got {num_rooms}")
-        if sub_episode_length < 1 or num_sub_episodes < 1:
-            raise ValueError(
-                f"sub_episode_length and num_sub_episodes must be >= 1, got {sub_episode_length}, {num_sub_episodes}"
-            )
+        check_episode_lengths(sub_episode_length, num_sub_episodes)
         self.num_rooms = int(num_rooms)
         self.sub_episode_length = int(sub_episode_length)
         self.num_sub_episodes = int(num_sub_episodes)
