@@ -14,7 +14,8 @@ import jax.numpy as jnp
 from flax import nnx
 
 from mamba_rl.config import Config
-from mamba_rl.dreamer.dists import (bounded_normal_params, categorical_entropy, normal_entropy, twohot_bins,
+from mamba_rl.dreamer.dists import (bounded_normal_params, categorical_entropy, normal_entropy, normal_log_prob,
+                                    twohot_bins,
                                     twohot_loss, twohot_mean, unimix_logits)
 from mamba_rl.dreamer.nets import MLP
 from mamba_rl.dreamer.rssm import LatentState, features
@@ -48,7 +49,7 @@ class Actor(nnx.Module):
         mean, std = self(feat)
         noise = jax.random.normal(key, mean.shape)
         action = mean + std * noise
-        log_prob = jnp.sum(-0.5 * noise**2 - jnp.log(std) - 0.5 * jnp.log(2 * jnp.pi), -1)
+        log_prob = normal_log_prob(action, mean, std)
         # Squash into [-1, 1] by rescaling (gradient kept), as the reference's bounded sample: imagined actions
         # must be ones the environment would execute.
         action = action / jax.lax.stop_gradient(jnp.maximum(jnp.abs(action), 1.0))
