@@ -15,8 +15,7 @@ from flax import nnx
 
 from mamba_rl.config import Config
 from mamba_rl.dreamer.dists import (bounded_normal_params, categorical_entropy, normal_entropy, normal_log_prob,
-                                    twohot_bins,
-                                    twohot_loss, twohot_mean, unimix_logits)
+                                    twohot_bins, twohot_loss, twohot_mean, unimix_logits)
 from mamba_rl.dreamer.nets import MLP
 from mamba_rl.dreamer.rssm import LatentState, features
 from mamba_rl.dreamer.world_model import WorldModel
