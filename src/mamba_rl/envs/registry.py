@@ -76,7 +76,8 @@ def _gymnasium_creator(make: Callable[..., FunctionalEnv]) -> Callable[..., gymn
     return create
 
 
-def _canonical_id(env_id: str) -> str:
+def canonical_id(env_id: str) -> str:
+    """The Gymnasium id of an alias (e.g. 'PRN' -> 'mamba_rl/PRN-v0'); any other id unchanged."""
     return _ALIASES.get(env_id, env_id)
 
 
@@ -104,7 +105,7 @@ def _gymnasium_id_exists(env_id: str) -> bool:
 
 def make_functional(env_id: str, **kwargs: Any) -> FunctionalEnv | None:
     """The functional env for ``env_id``; None for a Gymnasium id without one; ValueError if unknown."""
-    gym_id = _canonical_id(env_id)
+    gym_id = canonical_id(env_id)
     if gym_id in _FUNCTIONAL:
         return _FUNCTIONAL[gym_id].make(**kwargs)
     if _gymnasium_id_exists(gym_id):
@@ -133,7 +134,7 @@ def make_vector(
     **env_kwargs: Any,
 ) -> VectorMetaEnv:
     """``num_envs`` meta-environments of ``env_id``: functional when possible, else over Gymnasium."""
-    env_id = _canonical_id(env_id)
+    env_id = canonical_id(env_id)
     functional = make_functional(env_id, **env_kwargs)
     if functional is not None:
         return FunctionalVectorEnv(MetaEpisodeFn(functional, reward_in_obs, time_in_obs), num_envs, seed)
