@@ -41,6 +41,7 @@ class Config:
     unimix: float = _f(0.01, "uniform mixture of the latent and discrete-action categoricals")
     encoder_layers: int = _f(4, "layers of the vector encoder and decoder MLPs")
     encoder_units: int = _f(512, "units of the vector encoder and decoder MLPs")
+    cnn_depth: int = _f(32, "channels of the first image-encoder conv (doubling per stage, 64x64 -> 4x4; image envs)")
     units: int = _f(128, "units of the reward, continue, actor and critic MLPs")
     head_layers: int = _f(2, "layers of the reward, continue, actor and critic MLPs")
     bins: int = _f(255, "two-hot bins of the reward and value heads")
@@ -228,8 +229,8 @@ def validate(config: Config) -> None:
             if not isinstance(value, (int, float)) or isinstance(value, bool):
                 raise ConfigError(f"{name} must be a number, got {value!r}")
     positive = ["steps", "num_envs", "deter", "hidden", "stoch", "classes", "encoder_layers", "encoder_units",
-                "units", "head_layers", "bins", "batch_size", "chunk_length", "imag_horizon", "horizon_bucket",
-                "eval_every", "eval_tasks", "checkpoint_every", "log_every", "scan_unroll", "replay_capacity"]
+                "cnn_depth", "units", "head_layers", "bins", "batch_size", "chunk_length", "imag_horizon",
+                "horizon_bucket", "eval_every", "eval_tasks", "checkpoint_every", "log_every", "scan_unroll", "replay_capacity"]
     for name in positive:
         if getattr(config, name) <= 0:
             raise ConfigError(f"{name} must be > 0, got {getattr(config, name)!r}")

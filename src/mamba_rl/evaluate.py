@@ -14,6 +14,7 @@ import numpy as np
 from mamba_rl.checkpoint import Checkpointer, CheckpointError
 from mamba_rl.config import Config, config_from_dict
 from mamba_rl.dreamer.agent import DreamerAgent, PolicyCarry, TrainState
+from mamba_rl.envs.observations import IMAGE_KEY, VECTOR_KEY, Observation, vector_part
 from mamba_rl.envs.registry import make_vector
 from mamba_rl.envs.vector import VectorMetaEnv
 
@@ -81,20 +82,36 @@ class Policy:
     def step(self, carry: PolicyCarry, obs: np.ndarray, is_first: np.ndarray):
         """Pure-ish step for `run_meta_episodes`: returns numpy actions (indices for discrete envs)."""
         self.key, key = jax.random.split(self.key)
-        actions, carry = self.agent.act(self.state.world_model, self.state.actor, carry, jnp.asarray(obs),
-                                        jnp.asarray(is_first), key, explore=self.explore)
+        actions, carry = self.agent.act(self.state.world_model, self.state.actor, carry,
+                                        jax.tree_util.tree_map(jnp.asarray, obs), jnp.asarray(is_first), key,
+                                        explore=self.explore)
         actions = np.asarray(actions)
         return (actions.argmax(-1) if self.agent.discrete else actions), carry
 
-    def act(self, obs: np.ndarray, is_first: np.ndarray) -> np.ndarray:
-        """obs f32[N, D] (augmented as the env gives it), is_first bool[N] -> actions."""
-        obs = np.asarray(obs, np.float32)
-        if obs.ndim != 2 or obs.shape[1] != self.agent.obs_dim:
-            raise ValueError(f"expected observations of shape (N, {self.agent.obs_dim}), got {obs.shape}")
-        if self.carry is None or self.carry.deter.shape[0] != obs.shape[0]:
-            self.reset(obs.shape[0])
+    def act(self, obs: Observation, is_first: np.ndarray) -> np.ndarray:
+        """obs f32[N, D] (augmented as the env gives it; image envs: the {"vector", "image"} dict), is_first
+        bool[N] -> actions."""
+        obs = self._checked(obs)
+        num_envs = vector_part(obs).shape[0]
+        if self.carry is None or self.carry.deter.shape[0] != num_envs:
+            self.reset(num_envs)
         actions, self.carry = self.step(self.carry, obs, np.asarray(is_first, bool))
         return actions
+
+    def _checked(self, obs: Observation) -> Observation:
+        image_shape = self.agent.image_shape
+        if image_shape is not None:
+            if not isinstance(obs, dict) or set(obs) != {VECTOR_KEY, IMAGE_KEY}:
+                raise ValueError(f"this agent was trained on an image env: pass {{'{VECTOR_KEY}': f32[N, "
+                                 f"{self.agent.obs_dim}], '{IMAGE_KEY}': uint8[N, {', '.join(map(str, image_shape))}]}}")
+            vector, image = np.asarray(obs[VECTOR_KEY], np.float32), np.asarray(obs[IMAGE_KEY])
+            if image.ndim != 4 or image.shape[1:] != image_shape or image.shape[0] != vector.shape[0]:
+                raise ValueError(f"expected images of shape (N, {', '.join(map(str, image_shape))}), got {image.shape}")
+        else:
+            vector = np.asarray(obs, np.float32)
+        if vector.ndim != 2 or vector.shape[1] != self.agent.obs_dim:
+            raise ValueError(f"expected observations of shape (N, {self.agent.obs_dim}), got {vector.shape}")
+        return vector if image_shape is None else {VECTOR_KEY: vector, IMAGE_KEY: image.astype(np.uint8)}
 
 
 def evaluate_policy(policy: Policy, episodes: int = 1000, seed: int = HELD_OUT_SEED,
@@ -123,7 +140,7 @@ def read_run_config(run_dir: str | Path) -> Config:
 
 def build_agent(config: Config) -> DreamerAgent:
     probe = make_env(config, 1, 0)
-    agent = DreamerAgent(config, probe.obs_dim, probe.action_dim, probe.discrete)
+    agent = DreamerAgent(config, probe.obs_dim, probe.action_dim, probe.discrete, probe.image_shape)
     probe.close()
     return agent
 

@@ -30,6 +30,7 @@ from mamba_rl.checkpoint import Checkpointer, CheckpointError
 from mamba_rl.config import Config
 from mamba_rl.dreamer.agent import DreamerAgent, TrainState
 from mamba_rl.dreamer.world_model import Batch
+from mamba_rl.envs.observations import Observation, from_replay_fields, take, to_replay_fields
 from mamba_rl.evaluate import HELD_OUT_SEED, EvalResult, Policy, evaluate_policy, make_env, read_run_config
 from mamba_rl.logger import RunLogger
 from mamba_rl.replay import MetaEpisodeReplay
@@ -61,12 +62,12 @@ class _EpisodeBuilder:
     def __init__(self, num_envs: int):
         self.rows: list[list[dict[str, np.ndarray]]] = [[] for _ in range(num_envs)]
 
-    def start(self, i: int, obs: np.ndarray, action_dim: int) -> None:
-        self.rows[i] = [dict(obs=obs, action=np.zeros(action_dim, np.float32), reward=np.float32(0.0),
-                             is_first=True, is_last=False, is_terminal=False)]
+    def start(self, i: int, obs: Observation, action_dim: int) -> None:
+        self.rows[i] = [dict(**to_replay_fields(obs), action=np.zeros(action_dim, np.float32),
+                             reward=np.float32(0.0), is_first=True, is_last=False, is_terminal=False)]
 
     def append(self, i: int, obs, action, reward, is_last, is_terminal) -> dict[str, np.ndarray] | None:
-        self.rows[i].append(dict(obs=obs, action=action, reward=np.float32(reward), is_first=False,
+        self.rows[i].append(dict(**to_replay_fields(obs), action=action, reward=np.float32(reward), is_first=False,
                                  is_last=bool(is_last), is_terminal=bool(is_terminal)))
         if not is_last:
             return None
@@ -98,7 +99,8 @@ class Trainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.env = make_env(config, config.num_envs, config.seed)
         self.full_length = self.env.meta_episode_length + 1  # H actions, H + 1 observations
-        self.agent = DreamerAgent(config, self.env.obs_dim, self.env.action_dim, self.env.discrete)
+        self.agent = DreamerAgent(config, self.env.obs_dim, self.env.action_dim, self.env.discrete,
+                                  self.env.image_shape)
         self.checkpointer = Checkpointer(self.run_dir / "checkpoints")
         self.env_steps = 0
         self.updates = 0
@@ -148,7 +150,8 @@ class Trainer:
             data = self.replay.sample_full(self.rng, c.batch_size, length)
         else:
             data = self.replay.sample_chunks(self.rng, c.batch_size, c.chunk_length)
-        return Batch(obs=jnp.asarray(data["obs"]), action=jnp.asarray(data["action"]),
+        obs = jax.tree_util.tree_map(jnp.asarray, from_replay_fields(data))
+        return Batch(obs=obs, action=jnp.asarray(data["action"]),
                      reward=jnp.asarray(data["reward"]), is_first=jnp.asarray(data["is_first"]),
                      is_terminal=jnp.asarray(data["is_terminal"]), mask=jnp.asarray(data["mask"]))
 
@@ -205,7 +208,7 @@ class Trainer:
         builder = _EpisodeBuilder(env.num_envs)
         obs = env.reset()
         for i in range(env.num_envs):
-            builder.start(i, obs[i], env.action_dim)
+            builder.start(i, take(obs, i), env.action_dim)
         is_first = np.ones(env.num_envs, bool)
         carry = self.agent.init_carry(env.num_envs)
         metric_sums: dict[str, list[float]] = defaultdict(list)
@@ -219,7 +222,8 @@ class Trainer:
             while self.env_steps < c.steps:
                 if prefilled:
                     actions, carry = self.agent.act(self.state.world_model, self.state.actor, carry,
-                                                    jnp.asarray(obs), jnp.asarray(is_first), self._next_key())
+                                                    jax.tree_util.tree_map(jnp.asarray, obs), jnp.asarray(is_first),
+                                                    self._next_key())
                     actions = np.asarray(actions)
                 else:
                     actions = self._random_actions()
@@ -227,9 +231,9 @@ class Trainer:
                 stored_actions = actions.astype(np.float32)
                 for i in range(env.num_envs):
                     if step.is_first[i]:
-                        builder.start(i, step.obs[i], env.action_dim)
+                        builder.start(i, take(step.obs, i), env.action_dim)
                         continue
-                    episode = builder.append(i, step.obs[i], stored_actions[i], step.reward[i], step.is_last[i],
+                    episode = builder.append(i, take(step.obs, i), stored_actions[i], step.reward[i], step.is_last[i],
                                              step.is_terminal[i])
                     if episode is not None:
                         self.replay.add(episode)

@@ -49,14 +49,20 @@ def _adam(lr: float, eps: float, clip: float) -> optax.GradientTransformation:
 
 
 class DreamerAgent:
-    """MAMBA / Dreamer agent for a vector observation of `obs_dim` and `action_dim` actions."""
+    """MAMBA / Dreamer agent for a vector observation of `obs_dim` and `action_dim` actions.
 
-    def __init__(self, config: Config, obs_dim: int, action_dim: int, discrete: bool):
+    With `image_shape` (H, W, C) the observation is an image env's {"vector": [D], "image": uint8 [H, W, C]}
+    (`obs_dim` = D, the meta-episode features), encoded by a conv net beside the vector MLP.
+    """
+
+    def __init__(self, config: Config, obs_dim: int, action_dim: int, discrete: bool,
+                 image_shape: tuple[int, int, int] | None = None):
         self.config, self.obs_dim, self.action_dim, self.discrete = config, obs_dim, action_dim, discrete
+        self.image_shape = None if image_shape is None else tuple(int(n) for n in image_shape)
         self.reinforce = config.actor_grad == "reinforce" or (config.actor_grad == "auto" and discrete)
         rngs = nnx.Rngs(config.seed)
         feat_dim = config.stoch * config.classes + config.deter
-        world_model = WorldModel(obs_dim, action_dim, config, rngs=rngs)
+        world_model = WorldModel(obs_dim, action_dim, config, self.image_shape, rngs=rngs)
         actor = Actor(feat_dim, action_dim, discrete, config, rngs=rngs)
         critic = Critic(feat_dim, config, rngs=rngs)
         self._wm_graph = nnx.graphdef(world_model)
@@ -97,7 +103,7 @@ class DreamerAgent:
              is_first: jax.Array, key: jax.Array, explore: bool = True):
         """One posterior step and one action for N environments.
 
-        obs [N, D], is_first [N] bool -> (action [N, A] (continuous in [-1, 1], or one-hot), new carry).
+        obs [N, D] (image envs: the dict), is_first [N] bool -> (action [N, A] (continuous in [-1, 1], or one-hot), new carry).
         The latent is reset only where is_first is set.
         """
         world_model, actor = self.world_model(world_model_params), self.actor(actor_params)

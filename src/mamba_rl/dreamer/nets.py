@@ -1,6 +1,9 @@
-"""Network building blocks: dense layers with LayerNorm + SiLU, MLPs, heads, and the vector encoder / decoder."""
+"""Network building blocks: dense and conv layers with LayerNorm + SiLU, MLPs, and the observation encoders /
+decoders (vector: symlog MLPs; image envs: a DreamerV3-style conv encoder / transposed-conv decoder beside them)."""
 
 from __future__ import annotations
+
+import math
 
 import jax
 import jax.numpy as jnp
@@ -61,3 +64,99 @@ class VectorDecoder(nnx.Module):
     def loss(self, feat: jax.Array, obs: jax.Array) -> jax.Array:
         """[..., F], [..., D] -> [...]: squared error summed over observation dimensions."""
         return jnp.sum((self(feat) - symlog(obs)) ** 2, -1)
+
+
+def image_stages(image_shape: tuple[int, int, int]) -> int:
+    """Stride-2 stages from (H, W) down to a 4 x 4-ish grid; H and W must be divisible by 2**stages."""
+    height, width, _ = image_shape
+    stages = max(1, int(math.floor(math.log2(min(height, width) / 4))))
+    if height % 2**stages or width % 2**stages:
+        raise ValueError(f"image observations of {height}x{width} are not divisible by {2**stages} (the conv "
+                         f"encoder halves them {stages} times); render at e.g. 64x64")
+    return stages
+
+
+class NormConv(nnx.Module):
+    """Conv 4x4 stride 2 (or its transpose) -> LayerNorm over channels -> SiLU, the DreamerV3 conv layer."""
+
+    def __init__(self, in_channels: int, out_channels: int, transpose: bool = False, *, rngs: nnx.Rngs):
+        conv = nnx.ConvTranspose if transpose else nnx.Conv
+        self.conv = conv(in_channels, out_channels, kernel_size=(4, 4), strides=(2, 2), padding="SAME",
+                         use_bias=False, rngs=rngs)
+        self.norm = nnx.LayerNorm(out_channels, epsilon=1e-3, rngs=rngs)
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        return jax.nn.silu(self.norm(self.conv(x)))
+
+
+class ImageEncoder(nnx.Module):
+    """uint8 images [..., H, W, C] -> (pixels / 255 - 0.5) -> stride-2 convs (depth, 2 depth, ...) -> flat embedding."""
+
+    def __init__(self, image_shape: tuple[int, int, int], depth: int, *, rngs: nnx.Rngs):
+        height, width, channels = image_shape
+        stages = image_stages(image_shape)
+        sizes = [channels] + [depth * 2**i for i in range(stages)]
+        self.convs = nnx.List([NormConv(a, b, rngs=rngs) for a, b in zip(sizes[:-1], sizes[1:])])
+        self.image_shape = tuple(image_shape)
+        self.embed_dim = (height // 2**stages) * (width // 2**stages) * sizes[-1]
+
+    def __call__(self, image: jax.Array) -> jax.Array:
+        lead = image.shape[:-3]
+        x = image.reshape(-1, *self.image_shape).astype(jnp.float32) / 255.0 - 0.5  # [N, H, W, C]
+        for conv in self.convs:
+            x = conv(x)
+        return x.reshape(*lead, self.embed_dim)
+
+
+class ImageDecoder(nnx.Module):
+    """Latent features -> linear to the smallest grid -> transposed stride-2 convs -> pixels / 255 - 0.5."""
+
+    def __init__(self, feat_dim: int, image_shape: tuple[int, int, int], depth: int, *, rngs: nnx.Rngs):
+        height, width, channels = image_shape
+        stages = image_stages(image_shape)
+        self.grid = (height // 2**stages, width // 2**stages, depth * 2 ** (stages - 1))  # (h, w, channels)
+        self.linear = nnx.Linear(feat_dim, math.prod(self.grid), rngs=rngs)
+        sizes = [depth * 2**i for i in reversed(range(stages))]  # 8d, 4d, 2d, d for 4 stages
+        self.deconvs = nnx.List([NormConv(a, b, transpose=True, rngs=rngs) for a, b in zip(sizes[:-1], sizes[1:])])
+        self.out = nnx.ConvTranspose(sizes[-1], channels, kernel_size=(4, 4), strides=(2, 2), padding="SAME",
+                                     rngs=rngs)
+        self.image_shape = tuple(image_shape)
+
+    def __call__(self, feat: jax.Array) -> jax.Array:
+        lead = feat.shape[:-1]
+        x = self.linear(feat.reshape(-1, feat.shape[-1])).reshape(-1, *self.grid)
+        for deconv in self.deconvs:
+            x = deconv(x)
+        return self.out(x).reshape(*lead, *self.image_shape)  # predicts pixels / 255 - 0.5
+
+    def loss(self, feat: jax.Array, image: jax.Array) -> jax.Array:
+        """[..., F], uint8 [..., H, W, C] -> [...]: squared error summed over pixels and channels."""
+        target = image.astype(jnp.float32) / 255.0 - 0.5
+        return jnp.sum((self(feat) - target) ** 2, (-3, -2, -1))
+
+
+class ImageVectorEncoder(nnx.Module):
+    """An image env's observation {"vector": [..., D], "image": uint8 [..., H, W, C]} -> concatenated embeddings."""
+
+    def __init__(self, image_shape: tuple[int, int, int], vector_dim: int, depth: int, layers: int, units: int,
+                 *, rngs: nnx.Rngs):
+        self.image = ImageEncoder(image_shape, depth, rngs=rngs)
+        self.vector = VectorEncoder(vector_dim, layers, units, rngs=rngs) if vector_dim else None
+        self.embed_dim = self.image.embed_dim + (units if vector_dim else 0)
+
+    def __call__(self, obs: dict) -> jax.Array:
+        embed = self.image(obs["image"])
+        return embed if self.vector is None else jnp.concatenate([embed, self.vector(obs["vector"])], -1)
+
+
+class ImageVectorDecoder(nnx.Module):
+    """Latent features -> both parts of an image env's observation; the loss sums the two squared errors."""
+
+    def __init__(self, feat_dim: int, image_shape: tuple[int, int, int], vector_dim: int, depth: int, layers: int,
+                 units: int, *, rngs: nnx.Rngs):
+        self.image = ImageDecoder(feat_dim, image_shape, depth, rngs=rngs)
+        self.vector = VectorDecoder(feat_dim, vector_dim, layers, units, rngs=rngs) if vector_dim else None
+
+    def loss(self, feat: jax.Array, obs: dict) -> jax.Array:
+        loss = self.image.loss(feat, obs["image"])
+        return loss if self.vector is None else loss + self.vector.loss(feat, obs["vector"])

@@ -15,24 +15,36 @@ from flax import nnx
 
 from mamba_rl.config import Config
 from mamba_rl.dreamer.dists import categorical_kl, twohot_bins, twohot_loss
-from mamba_rl.dreamer.nets import MLP, VectorDecoder, VectorEncoder
+from mamba_rl.dreamer.nets import MLP, ImageVectorDecoder, ImageVectorEncoder, VectorDecoder, VectorEncoder
 from mamba_rl.dreamer.rssm import RSSM, LatentState, features
 
 
 class WorldModel(nnx.Module):
-    def __init__(self, obs_dim: int, action_dim: int, config: Config, *, rngs: nnx.Rngs):
+    """obs_dim: the (vector part of the) observation; image_shape: (H, W, C) of an image env, else None."""
+
+    def __init__(self, obs_dim: int, action_dim: int, config: Config, image_shape: tuple[int, int, int] | None = None,
+                 *, rngs: nnx.Rngs):
         c = config
-        self.encoder = VectorEncoder(obs_dim, c.encoder_layers, c.encoder_units, rngs=rngs)
-        self.rssm = RSSM(c.encoder_units, action_dim, deter=c.deter, hidden=c.hidden, stoch=c.stoch,
-                         classes=c.classes, unimix=c.unimix, rngs=rngs)
         feat_dim = c.stoch * c.classes + c.deter
-        self.decoder = VectorDecoder(feat_dim, obs_dim, c.encoder_layers, c.encoder_units, rngs=rngs)
+        # creation order (encoder, RSSM, decoder) fixes how the seed initialises each part
+        if image_shape is None:
+            self.encoder = VectorEncoder(obs_dim, c.encoder_layers, c.encoder_units, rngs=rngs)
+        else:
+            self.encoder = ImageVectorEncoder(image_shape, obs_dim, c.cnn_depth, c.encoder_layers, c.encoder_units,
+                                              rngs=rngs)
+        self.rssm = RSSM(self.encoder.embed_dim, action_dim, deter=c.deter, hidden=c.hidden, stoch=c.stoch,
+                         classes=c.classes, unimix=c.unimix, rngs=rngs)
+        if image_shape is None:
+            self.decoder = VectorDecoder(feat_dim, obs_dim, c.encoder_layers, c.encoder_units, rngs=rngs)
+        else:
+            self.decoder = ImageVectorDecoder(feat_dim, image_shape, obs_dim, c.cnn_depth, c.encoder_layers,
+                                              c.encoder_units, rngs=rngs)
         self.reward_head = MLP(feat_dim, c.head_layers, c.units, c.bins, zero_output=True, rngs=rngs)
         self.cont_head = MLP(feat_dim, c.head_layers, c.units, 1, rngs=rngs)
 
 
 class Batch(NamedTuple):
-    obs: jax.Array  # [B, T, D]
+    obs: jax.Array | dict  # [B, T, D]; image envs: {"vector": [B, T, D], "image": uint8 [B, T, H, W, C]}
     action: jax.Array  # [B, T, A] action that led to obs (zeros at is_first)
     reward: jax.Array  # [B, T] reward received with obs
     is_first: jax.Array  # [B, T] bool
@@ -67,7 +79,7 @@ def world_model_loss(model: WorldModel, batch: Batch, key: jax.Array, config: Co
     feat = features(picked)  # [B, L, F]
     weight = take(batch.mask)  # [B, L]
 
-    decoder_loss = model.decoder.loss(feat, take(batch.obs))
+    decoder_loss = model.decoder.loss(feat, jax.tree_util.tree_map(take, batch.obs))
     reward_loss = twohot_loss(model.reward_head(feat), take(batch.reward), twohot_bins(config.bins))
     cont_target = 1.0 - take(batch.is_terminal).astype(jnp.float32)
     cont_logit = model.cont_head(feat)[..., 0]

@@ -13,6 +13,9 @@ first observation of the next sub-episode (with ``sub_episode_start=True``) toge
 the transition that ended the previous one. The step that ends the K-th sub-episode returns the last
 observation and ``is_last=True``: a meta-episode has H + 1 observations and H actions (fewer when the inner
 env terminates early). The recurrent agent is not reset between sub-episodes: that is the point.
+
+``MetaEpisode`` also takes an inner env whose observation is an image (``Box(0, 255, (H, W, C), uint8)``); its
+observation is then ``{"vector": [last_reward, t / H], "image": the inner image}`` (see ``observations.py``).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mamba_rl.envs.core import FunctionalEnv, Task, check_meta_env, find_env_method
+from mamba_rl.envs.observations import IMAGE_KEY, VECTOR_KEY, Observation, image_observation_space, is_image_space
 
 
 class MetaState(NamedTuple):
@@ -169,23 +173,28 @@ class MetaEpisode(gymnasium.Wrapper):
         check_meta_env(env)
         super().__init__(env)
         space = env.observation_space
-        if not isinstance(space, gymnasium.spaces.Box) or len(space.shape) != 1:
+        self.image_shape = tuple(space.shape) if is_image_space(space) else None
+        if self.image_shape is None and (not isinstance(space, gymnasium.spaces.Box) or len(space.shape) != 1):
             raise TypeError(
-                f"MetaEpisode needs a flat Box observation space (1-D), got {space}; "
-                "flatten the observation (e.g. gymnasium.wrappers.FlattenObservation) first"
+                f"MetaEpisode needs a flat Box observation space (1-D) or an image Box(0, 255, (H, W, C), uint8), "
+                f"got {space}; flatten the observation (e.g. gymnasium.wrappers.FlattenObservation) first"
             )
         self.sub_episode_length, self.num_sub_episodes = resolve_episode_lengths(
             env, sub_episode_length, num_sub_episodes
         )
         self.reward_in_obs = reward_in_obs
         self.time_in_obs = time_in_obs
-        extra_low = [-np.inf] * reward_in_obs + [0.0] * time_in_obs
-        extra_high = [np.inf] * reward_in_obs + [1.0] * time_in_obs
-        self.observation_space = gymnasium.spaces.Box(
-            low=np.concatenate([space.low.astype(np.float32), np.asarray(extra_low, np.float32)]),
-            high=np.concatenate([space.high.astype(np.float32), np.asarray(extra_high, np.float32)]),
-            dtype=np.float32,
-        )
+        extra_low = np.asarray([-np.inf] * reward_in_obs + [0.0] * time_in_obs, np.float32)
+        extra_high = np.asarray([np.inf] * reward_in_obs + [1.0] * time_in_obs, np.float32)
+        if self.image_shape is not None:  # {"vector": the meta-episode features, "image": the inner observation}
+            vector_space = gymnasium.spaces.Box(extra_low, extra_high, dtype=np.float32)
+            self.observation_space = image_observation_space(space, vector_space)
+        else:
+            self.observation_space = gymnasium.spaces.Box(
+                low=np.concatenate([space.low.astype(np.float32), extra_low]),
+                high=np.concatenate([space.high.astype(np.float32), extra_high]),
+                dtype=np.float32,
+            )
         self._sample_task = find_env_method(env, "sample_task")
         self._set_task = find_env_method(env, "set_task")
         self._task_rng = np.random.default_rng()
@@ -202,7 +211,15 @@ class MetaEpisode(gymnasium.Wrapper):
     def sample_task(self, rng: np.random.Generator) -> Task:
         return self._sample_task(rng)
 
-    def _augment(self, obs, last_reward: float) -> np.ndarray:
+    def _augment(self, obs, last_reward: float) -> Observation:
+        if self.image_shape is not None:
+            image = np.asarray(obs)
+            if image.shape != self.image_shape or image.dtype != np.uint8:
+                raise ValueError(f"{type(self.env.unwrapped).__name__} returned an image of shape {image.shape} "
+                                 f"dtype {image.dtype}; its observation space says {self.image_shape} uint8")
+            features = augment_observation(np.zeros(0, np.float32), last_reward, self._t, self.meta_episode_length,
+                                           self.reward_in_obs, self.time_in_obs, xp=np)
+            return {VECTOR_KEY: features, IMAGE_KEY: image}
         obs = np.asarray(obs, dtype=np.float32)
         if np.isnan(obs).any():
             raise ValueError(

@@ -28,10 +28,11 @@ import numpy as np
 
 from mamba_rl.envs.core import Task, jax_keys_from_rng, to_numpy_tree
 from mamba_rl.envs.meta import MetaEpisode, MetaEpisodeFn, MetaState
+from mamba_rl.envs.observations import IMAGE_KEY, VECTOR_KEY, Observation, stack
 
 
 class StepBatch(NamedTuple):
-    obs: np.ndarray  # f32[N, D]: augmented observations
+    obs: Observation  # f32[N, D] augmented observations; image envs: {"vector": f32[N, D], "image": u8[N, H, W, C]}
     reward: np.ndarray  # f32[N]
     is_first: np.ndarray  # bool[N]: obs is the first of a meta-episode
     is_last: np.ndarray  # bool[N]: obs is the last of a meta-episode (next step resets this env)
@@ -43,7 +44,8 @@ class VectorMetaEnv(abc.ABC):
     """N meta-environments stepped together (see the module docstring for the conventions)."""
 
     num_envs: int
-    obs_dim: int  # augmented observation size D
+    obs_dim: int  # augmented observation size D (of the vector part, for an image env)
+    image_shape: tuple[int, int, int] | None = None  # (H, W, C) of an image env's observations, else None
     action_dim: int  # continuous: action size; discrete: number of actions
     discrete: bool
     meta_episode_length: int  # H = K * T
@@ -51,8 +53,8 @@ class VectorMetaEnv(abc.ABC):
     num_sub_episodes: int  # K
 
     @abc.abstractmethod
-    def reset(self, tasks: Sequence[Task] | None = None) -> np.ndarray:
-        """Start new meta-episodes in all envs; returns the first observations f32[N, D]."""
+    def reset(self, tasks: Sequence[Task] | None = None) -> Observation:
+        """Start new meta-episodes in all envs; returns the first observations f32[N, D] (or the image dict)."""
 
     @abc.abstractmethod
     def step(self, actions: Any) -> StepBatch:
@@ -360,7 +362,9 @@ class GymnasiumVectorEnv(VectorMetaEnv):
         ]
         first = self.envs[0]
         self.num_envs = len(self.envs)
-        self.obs_dim = int(first.observation_space.shape[0])
+        self.image_shape = first.image_shape
+        vector_space = first.observation_space[VECTOR_KEY] if self.image_shape else first.observation_space
+        self.obs_dim = int(vector_space.shape[0])
         space = first.action_space
         self.discrete = isinstance(space, gymnasium.spaces.Discrete)
         if not self.discrete and not (isinstance(space, gymnasium.spaces.Box) and len(space.shape) == 1):
@@ -376,14 +380,14 @@ class GymnasiumVectorEnv(VectorMetaEnv):
         self._tasks: list[Task | None] = [None] * self.num_envs
         self._started = False
 
-    def _reset_one(self, i: int, task: Task | None) -> np.ndarray:
+    def _reset_one(self, i: int, task: Task | None) -> Observation:
         options = None if task is None else {"task": task}
         seed = None if self._seeded else self._env_seeds[i]
         obs, info = self.envs[i].reset(seed=seed, options=options)
         self._tasks[i] = info["task"]
         return obs
 
-    def reset(self, tasks: Sequence[Task] | None = None) -> np.ndarray:
+    def reset(self, tasks: Sequence[Task] | None = None) -> Observation:
         if tasks is not None:
             tasks = list(tasks)
             if len(tasks) < self.num_envs:
@@ -395,14 +399,15 @@ class GymnasiumVectorEnv(VectorMetaEnv):
         self._seeded = True
         self._started = True
         self._needs_reset[:] = False
-        return np.stack(obs).astype(np.float32)
+        return stack(obs)
 
     def step(self, actions: Any) -> StepBatch:
         if not self._started:
             raise RuntimeError("call reset() before step()")
         actions = self._check_actions(actions)
         n = self.num_envs
-        obs = np.zeros((n, self.obs_dim), np.float32)
+        vector = np.zeros((n, self.obs_dim), np.float32)
+        image = None if self.image_shape is None else np.zeros((n, *self.image_shape), np.uint8)
         reward = np.zeros(n, np.float32)
         is_first = self._needs_reset.copy()
         is_last = np.zeros(n, bool)
@@ -410,13 +415,18 @@ class GymnasiumVectorEnv(VectorMetaEnv):
         sub_episode = np.zeros(n, np.int32)
         for i, env in enumerate(self.envs):
             if self._needs_reset[i]:
-                obs[i] = self._reset_one(i, self._queue.pop(0) if self._queue else None)
-                continue
-            action = int(actions[i]) if self.discrete else actions[i]
-            obs[i], reward[i], _, is_last[i], info = env.step(action)
-            is_terminal[i] = is_last[i] and info["inner_terminated"]
-            sub_episode[i] = info["sub_episode"]
+                obs_i = self._reset_one(i, self._queue.pop(0) if self._queue else None)
+            else:
+                action = int(actions[i]) if self.discrete else actions[i]
+                obs_i, reward[i], _, is_last[i], info = env.step(action)
+                is_terminal[i] = is_last[i] and info["inner_terminated"]
+                sub_episode[i] = info["sub_episode"]
+            if image is None:
+                vector[i] = obs_i
+            else:
+                vector[i], image[i] = obs_i[VECTOR_KEY], obs_i[IMAGE_KEY]
         self._needs_reset = is_last.copy()
+        obs = vector if image is None else {VECTOR_KEY: vector, IMAGE_KEY: image}
         return StepBatch(obs, reward, is_first, is_last, is_terminal, sub_episode)
 
     def sample_tasks(self, n: int, seed: int) -> list[Task]:
