@@ -1,4 +1,4 @@
-"""Tests for Reacher-N (mamba_rl.envs.reacher): reward rules, tasks, seeding, registration, the missing extra."""
+"""Tests for Reacher-N (mamba_rl.envs.reacher): reward rules, tasks, seeding, registration, missing extra, picture."""
 
 import builtins
 import math
@@ -19,7 +19,8 @@ from mamba_rl.envs.reacher_policy import (  # noqa: E402
     inverse_kinematics,
     reference_policy_returns,
 )
-from mamba_rl.envs.registry import list_envs  # noqa: E402
+from mamba_rl.envs.registry import list_envs, make_functional  # noqa: E402
+from mamba_rl.viz.physics_pictures import draw_physics_meta_episode  # noqa: E402
 
 ZERO = np.zeros(2, np.float32)
 
@@ -144,8 +145,11 @@ def test_vector_env_runs_whole_meta_episodes():
 def test_ids_are_listed_after_the_functional_envs():
     ids = [row["id"] for row in list_envs()]
     reacher_ids = [f"mamba_rl/Reacher{n}-v0" for n in range(1, 5)]
-    assert ids[-4:] == reacher_ids and ids[0] == "mamba_rl/PRN-v0"
-    assert {row["alias"]: row["T"] for row in list_envs()[-4:]} == {
+    first = ids.index(reacher_ids[0])
+    assert ids[first : first + 4] == reacher_ids and ids[0] == "mamba_rl/PRN-v0"
+    assert all(make_functional(gym_id) is not None for gym_id in ids[:first])  # functional families first
+    assert all(make_functional(gym_id) is None for gym_id in ids[first:])  # then the Gymnasium-only ones
+    assert {row["alias"]: row["T"] for row in list_envs()[first : first + 4]} == {
         "Reacher-1": 300, "Reacher-2": 300, "Reacher-3": 400, "Reacher-4": 400
     }
 
@@ -175,3 +179,12 @@ def test_inverse_kinematics_round_trips():
         angles = inverse_kinematics(point, START_JOINT_ANGLES)
         np.testing.assert_allclose(forward_kinematics(angles), point, atol=1e-9)
         assert math.isfinite(angles[0])
+
+
+def test_picture_runs_the_scripted_meta_episode(tmp_path):
+    """`envs --show Reacher-2`: the picture's rollout scores what the MetaEpisode rollout scores on that task."""
+    result = draw_physics_meta_episode("mamba_rl/Reacher2-v0", 8, tmp_path / "reacher2.png")
+    assert result["path"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and result["seed"] == 8
+    expected = reference_policy_returns(2, num_tasks=1, seed=8)[0]  # its first task is the picture's task
+    np.testing.assert_allclose(result["sub_episode_returns"], expected, rtol=1e-9)
+    assert result["return"] == pytest.approx(expected.sum()) and result["return"] > 500

@@ -109,6 +109,10 @@ ENV_DEFAULTS: dict[str, dict[str, Any]] = {
     "EscapeRoom": dict(train_ratio=0.2, imag_horizon=10, encoder_layers=4),
     "Rooms": dict(train_ratio=0.1, imag_horizon=2, encoder_layers=4),
     "Reacher": dict(train_ratio=0.03, encoder_layers=2, model_lr=2e-4, actor_lr=6e-5, critic_lr=6e-5),
+    "VisualReacher": dict(train_ratio=0.03, encoder_layers=2, model_lr=2e-4, actor_lr=6e-5, critic_lr=6e-5),
+    "PandaReacher": dict(train_ratio=0.06, encoder_layers=2, model_lr=2e-4, actor_lr=6e-5, critic_lr=6e-5),
+    # The reference gives no Humanoid-Dir train ratio; Reacher's is used (README, deviations).
+    "HumanoidDir": dict(train_ratio=0.03, encoder_layers=2, model_lr=2e-4, actor_lr=6e-5, critic_lr=6e-5),
 }
 
 PRESETS: dict[str, dict[str, Any]] = {

@@ -18,6 +18,16 @@ cost of DESIGN.md. The suite's reacher model disables contacts (``<flag contact=
 stock model that cost is exactly 0 and is not computed; it is computed (from ``physics.data.cfrc_ext``, after
 ``mj_rnePostConstraint``) only when contacts are enabled in the model.
 
+Rendering (``render()``, and the visual Reacher's observation, ``visual_reacher.py``): uint8[64, 64, 3] from
+the model's fixed top camera, through one ``mujoco.Renderer`` (one EGL context) per env, created on the first
+call. ``FAST_RENDER`` turns down what costs time in software OpenGL but does not change what the camera shows:
+a 64 x 64 offscreen buffer instead of 640 x 480, no multisampling, a 256 x 256 shadow map instead of 2048 x 2048
+(the light and the camera both look straight down, so the arm's shadow lies under the arm; the shadow pass
+itself is kept because it is also the pass that adds the spot light's brightness to the floor), no floor
+reflections and no skybox (out of view). ``benchmarks/render_throughput.py`` measures each step and compares
+the images with the stock settings (``STOCK_RENDER``); ``docs/environments.md`` has the numbers. ``MUJOCO_GL``
+defaults to ``egl`` (headless), set when this module is imported: mujoco picks its backend on its first import.
+
 Sub-episodes: every ``reset()`` puts the arm at rest at a fixed pose, shoulder 0 and wrist pi/2 (fingertip
 at (0.12, 0.12), inside the goal disc), and makes goal 1 current again; the task stays until ``set_task``.
 A fixed start keeps the sub-episodes of one task comparable and lets a scripted policy know the joint
@@ -31,7 +41,7 @@ from __future__ import annotations
 import importlib.util
 import math
 import os
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium
 import numpy as np
@@ -46,8 +56,13 @@ FOREARM_LENGTH = 0.12  # wrist to fingertip, from reacher.xml
 NUM_SUB_EPISODES = 3
 INSTALL_HINT = 'pip install "mamba-rl[mujoco]"'
 
+IMAGE_SIZE = 64  # pixels: render() and the visual Reacher's observation are uint8[64, 64, 3]
+
+# mujoco picks its OpenGL backend when first imported: set the headless default already here (no simulator is
+# imported), so that it holds even if mujoco is imported after mamba_rl but before the first env is made
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 _HIDDEN_DEPTH = -1.0  # metres: the hidden target sits this far below the floor
-_RENDER_SIZE = 64
 
 
 def default_sub_episode_length(num_goals: int) -> int:
@@ -73,7 +88,6 @@ def dm_control_available() -> bool:
 
 def _load_reacher_physics():
     """(dm_control reacher Physics, the mujoco module); a clear ImportError without the extra."""
-    os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must be set before dm_control loads
     try:
         import mujoco
         from dm_control.suite import reacher
@@ -87,6 +101,72 @@ def sample_goals(rng: np.random.Generator, num_goals: int) -> np.ndarray:
     angle = rng.uniform(0.0, 2.0 * np.pi, size=num_goals)
     radius = GOAL_DISC_RADIUS * np.sqrt(rng.uniform(0.0, 1.0, size=num_goals))
     return np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=-1).astype(np.float32)
+
+
+class RenderSettings(NamedTuple):
+    """Rendering options of ``TopCamera``: None / True keep the model's own (reacher.xml's) setting."""
+
+    offscreen_size: int | None  # width and height of the offscreen buffer (model.vis.global_.offwidth/offheight)
+    multisamples: int | None  # multisample antialiasing samples (model.vis.quality.offsamples)
+    shadow_map_size: int | None  # side of the shadow map in texels (model.vis.quality.shadowsize)
+    reflections: bool  # mirror the scene in the reflective floor (scene flag mjRND_REFLECTION)
+    skybox: bool  # draw the skybox (scene flag mjRND_SKYBOX)
+
+
+STOCK_RENDER = RenderSettings(None, None, None, True, True)  # reacher.xml as dm_control ships it: 640 x 480, 4, 2048
+FAST_RENDER = RenderSettings(IMAGE_SIZE, 0, 256, False, False)  # the same view, ~10x faster (module docstring)
+
+
+class TopCamera:
+    """uint8[size, size, 3] images of the arena from the model's ``fixed`` camera (straight down from 0.75 m).
+
+    One ``mujoco.Renderer`` (one OpenGL context), created on the first ``render()``. ``settings`` are applied
+    to the model's visual options when it is created; they change nothing in the physics. Image row 0 is the
+    arena's +y side and column 0 its -x side, i.e. the image is the arena seen from above.
+    """
+
+    def __init__(self, physics, size: int = IMAGE_SIZE, settings: RenderSettings = FAST_RENDER):
+        self.physics = physics
+        self.size = int(size)
+        self.settings = settings
+        self._renderer = None
+        self._camera_id = physics.model.name2id("fixed", "camera")
+
+    def _open(self):
+        import mujoco
+
+        model = self.physics.model.ptr  # the raw mujoco.MjModel under dm_control's wrapper
+        settings = self.settings
+        if settings.offscreen_size is not None:
+            model.vis.global_.offwidth = max(self.size, settings.offscreen_size)
+            model.vis.global_.offheight = max(self.size, settings.offscreen_size)
+        if settings.multisamples is not None:
+            model.vis.quality.offsamples = settings.multisamples
+        if settings.shadow_map_size is not None:
+            model.vis.quality.shadowsize = settings.shadow_map_size
+        renderer = mujoco.Renderer(model, self.size, self.size)
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = settings.reflections
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = settings.skybox
+        return renderer
+
+    def render(self) -> np.ndarray:
+        """uint8[size, size, 3]: the arena now (a new array)."""
+        if self._renderer is None:
+            try:
+                self._renderer = self._open()
+            except Exception as error:  # no OpenGL backend: mujoco raises several kinds of errors
+                raise RuntimeError(
+                    f"rendering the reacher needs headless OpenGL (MUJOCO_GL={os.environ.get('MUJOCO_GL')}); "
+                    "install EGL or OSMesa drivers, or set MUJOCO_GL to a working backend before mujoco is "
+                    "first imported (importing mamba_rl.envs sets it to egl unless it is set already)"
+                ) from error
+        self._renderer.update_scene(self.physics.data.ptr, camera=self._camera_id)
+        return self._renderer.render()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
 
 
 class ReacherN(gymnasium.Env):
@@ -141,6 +221,7 @@ class ReacherN(gymnasium.Env):
         self._current_goal = 0
         self._goals_reached = 0
         self._steps = 0
+        self._top_camera: TopCamera | None = None
 
     def _hide_target(self) -> None:
         model = self.physics.named.model
@@ -243,11 +324,17 @@ class ReacherN(gymnasium.Env):
         return self.contact_cost_weight * float(np.sum(forces * forces))
 
     def render(self) -> np.ndarray:
-        """uint8[64, 64, 3]: the arena from the fixed top camera (the goals are not drawn)."""
-        try:
-            return self.physics.render(_RENDER_SIZE, _RENDER_SIZE, camera_id="fixed")
-        except Exception as error:  # no OpenGL backend: dm_control raises several kinds of errors
-            raise RuntimeError(
-                f"ReacherN.render needs headless OpenGL (MUJOCO_GL={os.environ.get('MUJOCO_GL')}); "
-                "install EGL or OSMesa drivers, or set MUJOCO_GL to a working backend before importing mamba_rl"
-            ) from error
+        """uint8[64, 64, 3]: the arena from the fixed top camera (the goals are not drawn; ``FAST_RENDER``)."""
+        return self.top_camera.render()
+
+    @property
+    def top_camera(self) -> TopCamera:
+        """The env's one camera (its OpenGL context is made on the first render)."""
+        if self._top_camera is None:
+            self._top_camera = TopCamera(self.physics)
+        return self._top_camera
+
+    def close(self) -> None:
+        if self._top_camera is not None:
+            self._top_camera.close()
+        super().close()

@@ -206,3 +206,55 @@ for _num_goals in range(1, 5):  # Reacher-N, N = 1..4; ReacherN(num_goals=...) b
         },
         num_goals=_num_goals,
     )
+
+
+# Panda Reacher: panda-gym's Panda arm (pybullet) finds a hidden goal from images; needs the `panda` extra
+from mamba_rl.envs import panda_reacher as _panda  # noqa: E402  (imports no simulator)
+
+register_gymnasium_only(
+    "mamba_rl/PandaReacher-v0",
+    "PandaReacher",
+    "mamba_rl.envs.panda_reacher:PandaReacher",
+    {
+        "observation_space": str(_panda.panda_observation_space()),
+        "action_space": str(_panda.panda_action_space()),
+        "T": _panda.SUB_EPISODE_LENGTH,
+        "K": _panda.NUM_SUB_EPISODES,
+        "description": _panda.DESCRIPTION
+        + ("" if _panda.pybullet_available() else f" [needs {_panda.INSTALL_HINT}]"),
+    },
+)
+
+
+# The visual Reacher: Reacher-1 with 64x64 RGB image observations, T x K = 300 x 2; needs the `mujoco` extra
+from mamba_rl.envs import visual_reacher as _visual_reacher  # noqa: E402  (imports no simulator)
+
+register_gymnasium_only(
+    "mamba_rl/VisualReacher-v0",
+    "VisualReacher",
+    "mamba_rl.envs.visual_reacher:VisualReacher",
+    {
+        "observation_space": str(_visual_reacher.visual_observation_space()),
+        "action_space": str(reacher_action_space()),
+        "T": _visual_reacher.VISUAL_SUB_EPISODE_LENGTH,
+        "K": _visual_reacher.VISUAL_NUM_SUB_EPISODES,
+        "description": _visual_reacher.DESCRIPTION + _REACHER_EXTRA_NOTE,
+    },
+)
+
+
+# Humanoid-Dir: Gymnasium's MuJoCo humanoid walks in a hidden direction, T x K = 200 x 2; needs the `mujoco` extra
+from mamba_rl.envs import humanoid_dir as _humanoid  # noqa: E402  (imports no simulator)
+
+register_gymnasium_only(
+    "mamba_rl/HumanoidDir-v0",
+    "HumanoidDir",
+    "mamba_rl.envs.humanoid_dir:HumanoidDir",
+    {
+        "observation_space": str(_humanoid.humanoid_observation_space()),
+        "action_space": str(_humanoid.humanoid_action_space()),
+        "T": _humanoid.SUB_EPISODE_LENGTH,
+        "K": _humanoid.NUM_SUB_EPISODES,
+        "description": _humanoid.DESCRIPTION + ("" if _humanoid.mujoco_available() else f" [needs {INSTALL_HINT}]"),
+    },
+)

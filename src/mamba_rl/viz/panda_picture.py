@@ -1,0 +1,71 @@
+"""`mamba-rl envs --show PandaReacher`: the scripted policy's meta-episode seen from above.
+
+The picture: the end-effector's (x, y) path in each sub-episode (1 red, 2 green, 3 blue; earlier ones wider,
+each from ``o`` to ``x``), the goal half circle (dashed) and the hidden goal with its reward ball (0.05) in
+gold; beside it the last 64x64 observation (the status bar at its bottom is green: that step paid).
+The paths are the end-effector's real positions, read from the simulator after each step.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle
+
+from mamba_rl.envs.panda_policy import PandaReferencePolicy, run_meta_episode
+from mamba_rl.envs.panda_reacher import GOAL_CENTRE, GOAL_CIRCLE_RADIUS, PandaReacher, sample_goal
+from mamba_rl.viz.trajectories import SUB_EPISODE_COLOURS, TASK_COLOUR
+
+
+def draw(env_id: str, seed: int, path: Path, dpi: int = 80) -> dict[str, Any]:
+    """Run the reference policy for one meta-episode on the goal drawn from ``np.random.default_rng(seed)``
+    and save its picture at ``path``; returns ``{"path", "seed", "return", "sub_episode_returns"}``."""
+    env = PandaReacher()
+    try:
+        goal = sample_goal(np.random.default_rng(seed))
+        episode = run_meta_episode(env, PandaReferencePolicy(), goal)
+    finally:
+        env.close()
+    sub_episode_returns = [float(r) for r in episode["rewards"].sum(-1)]
+    total = float(sum(sub_episode_returns))
+
+    figure = Figure(figsize=(6.6, 4.1))
+    axes, image_axes = figure.subplots(1, 2, gridspec_kw={"width_ratios": (1.45, 1.0)})
+    angles = np.linspace(-0.5 * np.pi, 0.5 * np.pi, 200)
+    centre_x, centre_y, _ = GOAL_CENTRE
+    axes.plot(centre_x + GOAL_CIRCLE_RADIUS * np.cos(angles), centre_y + GOAL_CIRCLE_RADIUS * np.sin(angles),
+              color="0.6", linestyle="--", linewidth=1)
+    axes.add_patch(Circle((float(goal[0]), float(goal[1])), env.goal_radius, color=TASK_COLOUR, alpha=0.5))
+    axes.plot(goal[0], goal[1], marker="*", markersize=9, color="darkgoldenrod", linestyle="none")
+    num_sub = len(sub_episode_returns)
+    for k in range(num_sub):
+        trail = episode["positions"][k]  # f64[T + 1, 3]
+        colour = SUB_EPISODE_COLOURS[k % len(SUB_EPISODE_COLOURS)]
+        linewidth = 1.2 + 1.3 * (num_sub - 1 - k)  # later paths on top of, and thinner than, earlier ones
+        axes.plot(trail[:, 0], trail[:, 1], color=colour, linewidth=linewidth,
+                  label=f"sub-episode {k + 1}: return {sub_episode_returns[k]:.0f}")
+        axes.plot(*trail[0, :2], marker="o", markersize=4, color=colour)
+        axes.plot(*trail[-1, :2], marker="x", markersize=6, color=colour)
+    axes.annotate("robot base (x = -0.6)", xy=(-0.048, -0.185), xytext=(0.05, -0.185), fontsize=7, color="0.35",
+                  va="center", arrowprops={"arrowstyle": "->", "color": "0.5"})
+    axes.set_xlim(-0.05, 0.26)
+    axes.set_ylim(-0.21, 0.21)
+    axes.set_aspect("equal")
+    axes.set_xlabel("x (m)", fontsize=8)
+    axes.set_ylabel("y (m)", fontsize=8)
+    axes.tick_params(labelsize=7)
+    axes.set_title("end-effector from above", fontsize=8)
+    figure.legend(loc="upper center", bbox_to_anchor=(0.5, 0.03), ncol=min(num_sub, 3), fontsize=7, frameon=False)
+    image_axes.imshow(episode["final_observation"], interpolation="nearest")
+    image_axes.set_xticks([])
+    image_axes.set_yticks([])
+    image_axes.set_title("last observation, 64x64\n(green bar: reward 1)", fontsize=8)
+    figure.suptitle(f"{env_id}, scripted policy: return {total:.0f}", fontsize=10)
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=dpi, bbox_inches="tight", format="png")
+    return {"path": path, "seed": seed, "return": total, "sub_episode_returns": sub_episode_returns}
