@@ -27,6 +27,7 @@ import numpy as np
 
 from mamba_rl.envs.meta import MetaEpisode
 from mamba_rl.envs.reacher_policy import ReacherReferencePolicy, reference_policy_returns
+from mamba_rl.envs.scripted import scripted_returns
 from mamba_rl.envs.visual_reacher import VisualReacher
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -38,19 +39,14 @@ def visual_reacher_returns(num_tasks: int, seed: int = TASK_SEED) -> np.ndarray:
     env = MetaEpisode(VisualReacher())
     inner = env.unwrapped
     policy = ReacherReferencePolicy(1, env.sub_episode_length)
-    tasks_rng = np.random.default_rng(seed)
-    returns = np.zeros((num_tasks, env.num_sub_episodes))
-    for task_index in range(num_tasks):
-        obs, info = env.reset(seed=seed + task_index, options={"task": env.sample_task(tasks_rng)})
-        policy.reset()
-        done = False
-        while not done:
-            sub_episode = info["sub_episode"]
-            policy_input = np.concatenate([inner.state(), obs["vector"]])  # what MetaEpisode(ReacherN(1)) shows
-            obs, reward, _, done, info = env.step(policy.act(policy_input))
-            returns[task_index, sub_episode] += reward
-    env.close()
-    return returns
+
+    def state_view(obs):  # what MetaEpisode(ReacherN(1)) would show: the state, then [last reward, t / H]
+        return np.concatenate([inner.state(), obs["vector"]])
+
+    try:
+        return scripted_returns(env, policy, num_tasks, seed, policy_input=state_view)[0]
+    finally:
+        env.close()
 
 
 def summary(returns: np.ndarray, seconds: float) -> dict:

@@ -246,3 +246,30 @@ def test_train_step_is_deterministic(continuous):
     # a different key gives a different update (the comparison above can fail)
     other, _ = agent.train_step(agent.init_state(), batch, jax.random.PRNGKey(99))
     assert any_leaf_differs(continuous["state1"].world_model, other.world_model)
+
+
+def test_bfloat16_compute_keeps_float32_state_and_tracks_float32(continuous):
+    """compute_dtype=bfloat16 (DreamerV3's default) runs the matmuls in bfloat16 only: the parameters, the
+    optimiser state, the recurrent carry and the losses stay float32, and the first update's losses agree
+    with float32 compute to bfloat16 precision (same seed, same batch)."""
+    agent = DreamerAgent(tiny_config(compute_dtype="bfloat16"), OBS_DIM, 2, discrete=False)
+    state, metrics = agent.train_step(agent.init_state(), make_batch(2), jax.random.PRNGKey(1))
+    assert {np.asarray(x).dtype for x in jax.tree_util.tree_leaves(state) if np.asarray(x).dtype.kind == "f"} \
+        == {np.dtype(np.float32)}
+    reference = continuous["metrics1"]
+    for name in ("wm/loss", "wm/reward", "critic/loss"):
+        assert np.isfinite(metrics[name])
+        assert float(metrics[name]) == pytest.approx(float(reference[name]), rel=0.05), name
+    carry = agent.init_carry(N)
+    actions, carry = agent.act(state.world_model, state.actor, carry, jnp.zeros((N, OBS_DIM)), jnp.ones(N, bool),
+                               jax.random.PRNGKey(2))
+    assert actions.dtype == jnp.float32 and carry.deter.dtype == jnp.float32
+    hidden = agent.world_model(state.world_model).rssm.gru_state
+    assert hidden.dtype == jnp.bfloat16 and hidden.kernel[...].dtype == jnp.float32
+
+
+def test_compute_dtype_is_validated():
+    from mamba_rl.config import ConfigError
+
+    with pytest.raises(ConfigError, match="compute_dtype"):
+        tiny_config(compute_dtype="float16")

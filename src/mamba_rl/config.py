@@ -42,6 +42,9 @@ class Config:
     encoder_layers: int = _f(4, "layers of the vector encoder and decoder MLPs")
     encoder_units: int = _f(512, "units of the vector encoder and decoder MLPs")
     cnn_depth: int = _f(32, "channels of the first image-encoder conv (doubling per stage, 64x64 -> 4x4; image envs)")
+    compute_dtype: str = _f("float32", "matmul dtype: float32 (the MAMBA reference) or bfloat16 (DreamerV3's "
+                            "default, for GPUs: slower on the 2-core CPU); parameters, norms, distributions and "
+                            "losses stay float32", choices=("float32", "bfloat16"))
     units: int = _f(128, "units of the reward, continue, actor and critic MLPs")
     head_layers: int = _f(2, "layers of the reward, continue, actor and critic MLPs")
     bins: int = _f(255, "two-hot bins of the reward and value heads")

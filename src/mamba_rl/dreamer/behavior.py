@@ -26,7 +26,8 @@ class Actor(nnx.Module):
         self.discrete = discrete
         self.min_std, self.max_std, self.unimix = config.actor_min_std, config.actor_max_std, config.unimix
         out = action_dim if discrete else 2 * action_dim
-        self.mlp = MLP(feat_dim, config.head_layers, config.units, out, rngs=rngs)
+        self.mlp = MLP(feat_dim, config.head_layers, config.units, out, dtype=jnp.dtype(config.compute_dtype),
+                       rngs=rngs)
 
     def __call__(self, feat: jax.Array):
         """Discrete: log-probs [..., A]. Continuous: (mean, std) [..., A] each."""
@@ -63,7 +64,8 @@ class Actor(nnx.Module):
 
 class Critic(nnx.Module):
     def __init__(self, feat_dim: int, config: Config, *, rngs: nnx.Rngs):
-        self.mlp = MLP(feat_dim, config.head_layers, config.units, config.bins, zero_output=True, rngs=rngs)
+        self.mlp = MLP(feat_dim, config.head_layers, config.units, config.bins, zero_output=True,
+                       dtype=jnp.dtype(config.compute_dtype), rngs=rngs)
 
     def __call__(self, feat: jax.Array) -> jax.Array:
         return self.mlp(feat)  # two-hot logits [..., bins]

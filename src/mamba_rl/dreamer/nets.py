@@ -12,12 +12,21 @@ from flax import nnx
 from mamba_rl.dreamer.dists import symlog
 
 
-class NormDense(nnx.Module):
-    """Linear (no bias) -> LayerNorm -> SiLU, the DreamerV3 hidden layer."""
+def norm(features: int, *, rngs: nnx.Rngs) -> nnx.LayerNorm:
+    """LayerNorm (epsilon 1e-3), always computed in float32 whatever the matmul dtype."""
+    return nnx.LayerNorm(features, epsilon=1e-3, dtype=jnp.float32, rngs=rngs)
 
-    def __init__(self, in_features: int, out_features: int, *, rngs: nnx.Rngs):
-        self.linear = nnx.Linear(in_features, out_features, use_bias=False, rngs=rngs)
-        self.norm = nnx.LayerNorm(out_features, epsilon=1e-3, rngs=rngs)
+
+class NormDense(nnx.Module):
+    """Linear (no bias) -> LayerNorm -> SiLU, the DreamerV3 hidden layer.
+
+    ``dtype`` is the matmul (compute) dtype of every layer here: float32, or bfloat16 as DreamerV3's default;
+    parameters, LayerNorm and everything after the heads stay float32.
+    """
+
+    def __init__(self, in_features: int, out_features: int, *, dtype=jnp.float32, rngs: nnx.Rngs):
+        self.linear = nnx.Linear(in_features, out_features, use_bias=False, dtype=dtype, rngs=rngs)
+        self.norm = norm(out_features, rngs=rngs)
 
     def __call__(self, x: jax.Array) -> jax.Array:
         return jax.nn.silu(self.norm(self.linear(x)))
@@ -27,25 +36,25 @@ class MLP(nnx.Module):
     """`layers` NormDense layers of `units`, then an optional linear output layer."""
 
     def __init__(self, in_features: int, layers: int, units: int, out_features: int | None = None,
-                 *, zero_output: bool = False, rngs: nnx.Rngs):
+                 *, zero_output: bool = False, dtype=jnp.float32, rngs: nnx.Rngs):
         sizes = [in_features] + [units] * layers
-        self.hidden = nnx.List([NormDense(a, b, rngs=rngs) for a, b in zip(sizes[:-1], sizes[1:])])
+        self.hidden = nnx.List([NormDense(a, b, dtype=dtype, rngs=rngs) for a, b in zip(sizes[:-1], sizes[1:])])
         # Zero-initialised reward and value heads start by predicting 0, which keeps early returns sane.
         init = nnx.initializers.zeros_init() if zero_output else nnx.initializers.lecun_normal()
         self.out = (None if out_features is None
-                    else nnx.Linear(sizes[-1], out_features, kernel_init=init, rngs=rngs))
+                    else nnx.Linear(sizes[-1], out_features, kernel_init=init, dtype=dtype, rngs=rngs))
 
     def __call__(self, x: jax.Array) -> jax.Array:
         for layer in self.hidden:
             x = layer(x)
-        return x if self.out is None else self.out(x)
+        return x if self.out is None else self.out(x).astype(jnp.float32)
 
 
 class VectorEncoder(nnx.Module):
     """symlog(obs) -> MLP embedding."""
 
-    def __init__(self, obs_dim: int, layers: int, units: int, *, rngs: nnx.Rngs):
-        self.mlp = MLP(obs_dim, layers, units, rngs=rngs)
+    def __init__(self, obs_dim: int, layers: int, units: int, *, dtype=jnp.float32, rngs: nnx.Rngs):
+        self.mlp = MLP(obs_dim, layers, units, dtype=dtype, rngs=rngs)
         self.embed_dim = units
 
     def __call__(self, obs: jax.Array) -> jax.Array:
@@ -55,8 +64,9 @@ class VectorEncoder(nnx.Module):
 class VectorDecoder(nnx.Module):
     """Latent features -> reconstruction of symlog(obs); trained with a squared error in symlog space."""
 
-    def __init__(self, feat_dim: int, obs_dim: int, layers: int, units: int, *, rngs: nnx.Rngs):
-        self.mlp = MLP(feat_dim, layers, units, obs_dim, rngs=rngs)
+    def __init__(self, feat_dim: int, obs_dim: int, layers: int, units: int, *, dtype=jnp.float32,
+                 rngs: nnx.Rngs):
+        self.mlp = MLP(feat_dim, layers, units, obs_dim, dtype=dtype, rngs=rngs)
 
     def __call__(self, feat: jax.Array) -> jax.Array:
         return self.mlp(feat)
@@ -79,11 +89,12 @@ def image_stages(image_shape: tuple[int, int, int]) -> int:
 class NormConv(nnx.Module):
     """Conv 4x4 stride 2 (or its transpose) -> LayerNorm over channels -> SiLU, the DreamerV3 conv layer."""
 
-    def __init__(self, in_channels: int, out_channels: int, transpose: bool = False, *, rngs: nnx.Rngs):
+    def __init__(self, in_channels: int, out_channels: int, transpose: bool = False, *, dtype=jnp.float32,
+                 rngs: nnx.Rngs):
         conv = nnx.ConvTranspose if transpose else nnx.Conv
         self.conv = conv(in_channels, out_channels, kernel_size=(4, 4), strides=(2, 2), padding="SAME",
-                         use_bias=False, rngs=rngs)
-        self.norm = nnx.LayerNorm(out_channels, epsilon=1e-3, rngs=rngs)
+                         use_bias=False, dtype=dtype, rngs=rngs)
+        self.norm = norm(out_channels, rngs=rngs)
 
     def __call__(self, x: jax.Array) -> jax.Array:
         return jax.nn.silu(self.norm(self.conv(x)))
@@ -92,11 +103,11 @@ class NormConv(nnx.Module):
 class ImageEncoder(nnx.Module):
     """uint8 images [..., H, W, C] -> (pixels / 255 - 0.5) -> stride-2 convs (depth, 2 depth, ...) -> flat embedding."""
 
-    def __init__(self, image_shape: tuple[int, int, int], depth: int, *, rngs: nnx.Rngs):
+    def __init__(self, image_shape: tuple[int, int, int], depth: int, *, dtype=jnp.float32, rngs: nnx.Rngs):
         height, width, channels = image_shape
         stages = image_stages(image_shape)
         sizes = [channels] + [depth * 2**i for i in range(stages)]
-        self.convs = nnx.List([NormConv(a, b, rngs=rngs) for a, b in zip(sizes[:-1], sizes[1:])])
+        self.convs = nnx.List([NormConv(a, b, dtype=dtype, rngs=rngs) for a, b in zip(sizes[:-1], sizes[1:])])
         self.image_shape = tuple(image_shape)
         self.embed_dim = (height // 2**stages) * (width // 2**stages) * sizes[-1]
 
@@ -111,15 +122,17 @@ class ImageEncoder(nnx.Module):
 class ImageDecoder(nnx.Module):
     """Latent features -> linear to the smallest grid -> transposed stride-2 convs -> pixels / 255 - 0.5."""
 
-    def __init__(self, feat_dim: int, image_shape: tuple[int, int, int], depth: int, *, rngs: nnx.Rngs):
+    def __init__(self, feat_dim: int, image_shape: tuple[int, int, int], depth: int, *, dtype=jnp.float32,
+                 rngs: nnx.Rngs):
         height, width, channels = image_shape
         stages = image_stages(image_shape)
         self.grid = (height // 2**stages, width // 2**stages, depth * 2 ** (stages - 1))  # (h, w, channels)
-        self.linear = nnx.Linear(feat_dim, math.prod(self.grid), rngs=rngs)
+        self.linear = nnx.Linear(feat_dim, math.prod(self.grid), dtype=dtype, rngs=rngs)
         sizes = [depth * 2**i for i in reversed(range(stages))]  # 8d, 4d, 2d, d for 4 stages
-        self.deconvs = nnx.List([NormConv(a, b, transpose=True, rngs=rngs) for a, b in zip(sizes[:-1], sizes[1:])])
+        self.deconvs = nnx.List([NormConv(a, b, transpose=True, dtype=dtype, rngs=rngs)
+                                 for a, b in zip(sizes[:-1], sizes[1:])])
         self.out = nnx.ConvTranspose(sizes[-1], channels, kernel_size=(4, 4), strides=(2, 2), padding="SAME",
-                                     rngs=rngs)
+                                     dtype=dtype, rngs=rngs)
         self.image_shape = tuple(image_shape)
 
     def __call__(self, feat: jax.Array) -> jax.Array:
@@ -127,7 +140,7 @@ class ImageDecoder(nnx.Module):
         x = self.linear(feat.reshape(-1, feat.shape[-1])).reshape(-1, *self.grid)
         for deconv in self.deconvs:
             x = deconv(x)
-        return self.out(x).reshape(*lead, *self.image_shape)  # predicts pixels / 255 - 0.5
+        return self.out(x).astype(jnp.float32).reshape(*lead, *self.image_shape)  # predicts pixels / 255 - 0.5
 
     def loss(self, feat: jax.Array, image: jax.Array) -> jax.Array:
         """[..., F], uint8 [..., H, W, C] -> [...]: squared error summed over pixels and channels."""
@@ -139,9 +152,9 @@ class ImageVectorEncoder(nnx.Module):
     """An image env's observation {"vector": [..., D], "image": uint8 [..., H, W, C]} -> concatenated embeddings."""
 
     def __init__(self, image_shape: tuple[int, int, int], vector_dim: int, depth: int, layers: int, units: int,
-                 *, rngs: nnx.Rngs):
-        self.image = ImageEncoder(image_shape, depth, rngs=rngs)
-        self.vector = VectorEncoder(vector_dim, layers, units, rngs=rngs) if vector_dim else None
+                 *, dtype=jnp.float32, rngs: nnx.Rngs):
+        self.image = ImageEncoder(image_shape, depth, dtype=dtype, rngs=rngs)
+        self.vector = VectorEncoder(vector_dim, layers, units, dtype=dtype, rngs=rngs) if vector_dim else None
         self.embed_dim = self.image.embed_dim + (units if vector_dim else 0)
 
     def __call__(self, obs: dict) -> jax.Array:
@@ -153,9 +166,9 @@ class ImageVectorDecoder(nnx.Module):
     """Latent features -> both parts of an image env's observation; the loss sums the two squared errors."""
 
     def __init__(self, feat_dim: int, image_shape: tuple[int, int, int], vector_dim: int, depth: int, layers: int,
-                 units: int, *, rngs: nnx.Rngs):
-        self.image = ImageDecoder(feat_dim, image_shape, depth, rngs=rngs)
-        self.vector = VectorDecoder(feat_dim, vector_dim, layers, units, rngs=rngs) if vector_dim else None
+                 units: int, *, dtype=jnp.float32, rngs: nnx.Rngs):
+        self.image = ImageDecoder(feat_dim, image_shape, depth, dtype=dtype, rngs=rngs)
+        self.vector = VectorDecoder(feat_dim, vector_dim, layers, units, dtype=dtype, rngs=rngs) if vector_dim else None
 
     def loss(self, feat: jax.Array, obs: dict) -> jax.Array:
         loss = self.image.loss(feat, obs["image"])

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 from flax import nnx
 
 from mamba_rl.dreamer.dists import categorical_mode, straight_through_gumbel, straight_through_sample, unimix_logits
-from mamba_rl.dreamer.nets import NormDense
+from mamba_rl.dreamer.nets import NormDense, norm
 
 
 class LatentState(NamedTuple):
@@ -35,26 +35,27 @@ def features(state: LatentState) -> jax.Array:
 
 class RSSM(nnx.Module):
     def __init__(self, embed_dim: int, action_dim: int, *, deter: int, hidden: int, stoch: int, classes: int,
-                 unimix: float, rngs: nnx.Rngs):
+                 unimix: float, dtype=jnp.float32, rngs: nnx.Rngs):
+        """dtype: the matmul dtype (float32, or DreamerV3's bfloat16); states, norms and log-probs stay float32."""
         self.deter_dim, self.stoch_dim, self.classes, self.unimix = deter, stoch, classes, unimix
         flat = stoch * classes
-        dense = lambda i, o: nnx.Linear(i, o, use_bias=False, rngs=rngs)  # noqa: E731
+        dense = lambda i, o: nnx.Linear(i, o, use_bias=False, dtype=dtype, rngs=rngs)  # noqa: E731
         # img_in: [z, a] -> hidden
         self.img_in_stoch = dense(flat, hidden)
         self.img_in_action = dense(action_dim, hidden)
-        self.img_in_norm = nnx.LayerNorm(hidden, epsilon=1e-3, rngs=rngs)
+        self.img_in_norm = norm(hidden, rngs=rngs)
         # LayerNorm GRU: [x, h] -> (reset, candidate, update)
         self.gru_input = dense(hidden, 3 * deter)
         self.gru_state = dense(deter, 3 * deter)
-        self.gru_norm = nnx.LayerNorm(3 * deter, epsilon=1e-3, rngs=rngs)
+        self.gru_norm = norm(3 * deter, rngs=rngs)
         # prior: h -> logits
-        self.prior_hidden = NormDense(deter, hidden, rngs=rngs)
-        self.prior_out = nnx.Linear(hidden, flat, rngs=rngs)
+        self.prior_hidden = NormDense(deter, hidden, dtype=dtype, rngs=rngs)
+        self.prior_out = nnx.Linear(hidden, flat, dtype=dtype, rngs=rngs)
         # posterior: [h, e] -> logits
         self.post_deter = dense(deter, hidden)
         self.post_embed = dense(embed_dim, hidden)
-        self.post_norm = nnx.LayerNorm(hidden, epsilon=1e-3, rngs=rngs)
-        self.post_out = nnx.Linear(hidden, flat, rngs=rngs)
+        self.post_norm = norm(hidden, rngs=rngs)
+        self.post_out = nnx.Linear(hidden, flat, dtype=dtype, rngs=rngs)
         self.initial_deter = nnx.Param(jnp.zeros((deter,)))  # learned initial state, tanh-squashed
 
     # ----- pieces -----
@@ -71,7 +72,7 @@ class RSSM(nnx.Module):
         return jax.nn.silu(self.img_in_norm(self.img_in_stoch(flat) + action_proj))
 
     def _to_log_probs(self, logits: jax.Array) -> jax.Array:
-        logits = logits.reshape(*logits.shape[:-1], self.stoch_dim, self.classes)
+        logits = logits.astype(jnp.float32).reshape(*logits.shape[:-1], self.stoch_dim, self.classes)
         return unimix_logits(logits, self.unimix)
 
     def prior_log_probs(self, deter: jax.Array) -> jax.Array:

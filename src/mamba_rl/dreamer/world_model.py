@@ -26,21 +26,22 @@ class WorldModel(nnx.Module):
                  *, rngs: nnx.Rngs):
         c = config
         feat_dim = c.stoch * c.classes + c.deter
+        dtype = jnp.dtype(c.compute_dtype)
         # creation order (encoder, RSSM, decoder) fixes how the seed initialises each part
         if image_shape is None:
-            self.encoder = VectorEncoder(obs_dim, c.encoder_layers, c.encoder_units, rngs=rngs)
+            self.encoder = VectorEncoder(obs_dim, c.encoder_layers, c.encoder_units, dtype=dtype, rngs=rngs)
         else:
             self.encoder = ImageVectorEncoder(image_shape, obs_dim, c.cnn_depth, c.encoder_layers, c.encoder_units,
-                                              rngs=rngs)
+                                              dtype=dtype, rngs=rngs)
         self.rssm = RSSM(self.encoder.embed_dim, action_dim, deter=c.deter, hidden=c.hidden, stoch=c.stoch,
-                         classes=c.classes, unimix=c.unimix, rngs=rngs)
+                         classes=c.classes, unimix=c.unimix, dtype=dtype, rngs=rngs)
         if image_shape is None:
-            self.decoder = VectorDecoder(feat_dim, obs_dim, c.encoder_layers, c.encoder_units, rngs=rngs)
+            self.decoder = VectorDecoder(feat_dim, obs_dim, c.encoder_layers, c.encoder_units, dtype=dtype, rngs=rngs)
         else:
             self.decoder = ImageVectorDecoder(feat_dim, image_shape, obs_dim, c.cnn_depth, c.encoder_layers,
-                                              c.encoder_units, rngs=rngs)
-        self.reward_head = MLP(feat_dim, c.head_layers, c.units, c.bins, zero_output=True, rngs=rngs)
-        self.cont_head = MLP(feat_dim, c.head_layers, c.units, 1, rngs=rngs)
+                                              c.encoder_units, dtype=dtype, rngs=rngs)
+        self.reward_head = MLP(feat_dim, c.head_layers, c.units, c.bins, zero_output=True, dtype=dtype, rngs=rngs)
+        self.cont_head = MLP(feat_dim, c.head_layers, c.units, 1, dtype=dtype, rngs=rngs)
 
 
 class Batch(NamedTuple):

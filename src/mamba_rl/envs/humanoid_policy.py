@@ -213,20 +213,10 @@ def reference_policy_returns(num_tasks: int = 20, seed: int = 12345) -> tuple[np
     """
     from mamba_rl.envs.humanoid_dir import HumanoidDir
     from mamba_rl.envs.meta import MetaEpisode
+    from mamba_rl.envs.scripted import scripted_returns
 
     env = MetaEpisode(HumanoidDir())
-    policy = HumanoidReferencePolicy()
-    tasks_rng = np.random.default_rng(seed)
-    returns = np.zeros((num_tasks, env.num_sub_episodes))
-    steps = np.zeros((num_tasks, env.num_sub_episodes))
-    for task_index in range(num_tasks):
-        obs, info = env.reset(seed=seed + task_index, options={"task": env.sample_task(tasks_rng)})
-        policy.reset()
-        done = False
-        while not done:
-            sub_episode = info["sub_episode"]
-            obs, reward, _, done, info = env.step(policy.act(obs))
-            returns[task_index, sub_episode] += reward
-            steps[task_index, sub_episode] += 1
-    env.close()
-    return returns, steps
+    try:
+        return scripted_returns(env, HumanoidReferencePolicy(), num_tasks, seed)
+    finally:
+        env.close()

@@ -184,17 +184,8 @@ def reference_policy_returns(num_goals: int, num_tasks: int = 20, seed: int = 12
     """f64[num_tasks, K]: per-sub-episode returns of the policy on held-out tasks drawn from ``seed``."""
     from mamba_rl.envs.meta import MetaEpisode
     from mamba_rl.envs.reacher import ReacherN
+    from mamba_rl.envs.scripted import scripted_returns
 
     env = MetaEpisode(ReacherN(num_goals))
-    policy = ReacherReferencePolicy(num_goals, env.sub_episode_length)
-    tasks_rng = np.random.default_rng(seed)
-    returns = np.zeros((num_tasks, env.num_sub_episodes))
-    for task_index in range(num_tasks):
-        obs, info = env.reset(seed=seed + task_index, options={"task": env.sample_task(tasks_rng)})
-        policy.reset()
-        done = False
-        while not done:
-            sub_episode = info["sub_episode"]
-            obs, reward, _, done, info = env.step(policy.act(obs))
-            returns[task_index, sub_episode] += reward
+    returns, _ = scripted_returns(env, ReacherReferencePolicy(num_goals, env.sub_episode_length), num_tasks, seed)
     return returns
