@@ -1,0 +1,75 @@
+"""Does a run's world model see the sparse reward? Reward-head and critic read-outs on replayed meta-episodes.
+
+    .venv/bin/python benchmarks/learning_diagnostics.py results/learning_prn/run --out results/learning_prn/diagnostics.json
+
+Takes the newest replayed meta-episodes that contain a reward, runs the posterior of the checkpoint's world model
+over them, and compares the reward head's mean prediction with the real reward at the rewarded steps and
+elsewhere, and the critic's value at rewarded steps against the rest. A world model that cannot reproduce the
+reward it was given (the reward is even part of the observation) gives imagination nothing to learn from.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mamba_rl.dreamer.dists import symexp, twohot_bins
+from mamba_rl.dreamer.rssm import features
+from mamba_rl.evaluate import load_policy
+
+
+def two_hot_mean(logits: jax.Array, bins: jax.Array) -> np.ndarray:
+    return np.asarray(symexp(jnp.sum(jax.nn.softmax(logits, -1) * bins, -1)))
+
+
+def diagnose(run_dir: Path, checkpoint: str = "latest", recent: int = 300, sequences: int = 16) -> dict:
+    policy = load_policy(run_dir, checkpoint)
+    agent, state = policy.agent, policy.state
+    world_model, critic = agent.world_model(state.world_model), agent.critic(state.critic)
+    files = sorted((run_dir / "replay").glob("*.npz"))[-recent:]
+    episodes = [dict(np.load(path)) for path in files]
+    rewarded = [e for e in episodes if e["reward"].max() > 0][:sequences]
+    if not rewarded:
+        raise SystemExit(f"none of the last {len(files)} replayed meta-episodes has a reward")
+    length = min(len(e["reward"]) for e in rewarded)
+    stack = lambda key: jnp.asarray(np.stack([e[key][:length] for e in rewarded]))  # noqa: E731  [B, T, ...]
+    states, _ = world_model.rssm.observe(world_model.encoder(stack("obs")), stack("action"), stack("is_first"),
+                                         jax.random.PRNGKey(0))
+    feat = features(states)  # [B, T, F]
+    bins = twohot_bins(agent.config.bins)
+    predicted = two_hot_mean(world_model.reward_head(feat), bins)
+    value = two_hot_mean(critic.mlp(feat), bins)
+    real = np.asarray(stack("reward"))
+    hit = real > 0
+    return {
+        "run": str(run_dir), "checkpoint": checkpoint, "recent_episodes": len(files),
+        "recent_episodes_with_reward": int(sum(e["reward"].max() > 0 for e in episodes)),
+        "sequences": len(rewarded), "rewarded_steps": int(hit.sum()), "steps": int(hit.size),
+        "real_reward_at_rewarded_steps": float(real[hit].mean()),
+        "predicted_reward_at_rewarded_steps": float(predicted[hit].mean()),
+        "predicted_reward_elsewhere": float(predicted[~hit].mean()),
+        "value_at_rewarded_steps": float(value[hit].mean()), "value_elsewhere": float(value[~hit].mean()),
+        "value_std_over_steps": float(value.std()),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("--checkpoint", default="latest", choices=("latest", "best"))
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args()
+    report = diagnose(args.run_dir, args.checkpoint)
+    print(json.dumps(report, indent=2))
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()
