@@ -67,6 +67,7 @@ def _plot(curve: dict, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
     steps = np.asarray(curve["env_steps"], float)
@@ -79,6 +80,7 @@ def _plot(curve: dict, path: Path) -> None:
         ax.axhline(curve["task_ignoring_policy"], color="gray", ls=":", label="task-ignoring policy")
         ax.axhline(200, color="red", lw=0.8, label="target 200")
         ax.set(xlabel=label)
+    axes[0].xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x / 1000:.0f}k"))
     axes[0].set(ylabel="return (sum of 3 sub-episodes)", title="PRN, mamba preset")
     axes[0].legend(fontsize=7)
     fig.tight_layout()
