@@ -31,10 +31,6 @@ def image_observation_space(image_space: gymnasium.spaces.Box, vector_space: gym
     return gymnasium.spaces.Dict({VECTOR_KEY: vector_space, IMAGE_KEY: image_space})
 
 
-def has_image(obs: Observation) -> bool:
-    return isinstance(obs, dict)
-
-
 def vector_part(obs: Observation) -> np.ndarray:
     """The vector part of an observation (the whole observation for a vector env)."""
     return obs[VECTOR_KEY] if isinstance(obs, dict) else obs
