@@ -1,6 +1,7 @@
 """Does a run's world model see the sparse reward? Reward-head and critic read-outs on replayed meta-episodes.
 
-    .venv/bin/python benchmarks/learning_diagnostics.py results/learning_prn/run --out results/learning_prn/diagnostics.json
+    .venv/bin/python benchmarks/learning_diagnostics.py results/learning_prn/run \
+        --out results/learning_prn/diagnostics.json
 
 Takes the newest replayed meta-episodes that contain a reward, runs the posterior of the checkpoint's world model
 over them, and compares the reward head's mean prediction with the real reward at the rewarded steps and

@@ -102,8 +102,9 @@ class Policy:
         image_shape = self.agent.image_shape
         if image_shape is not None:
             if not isinstance(obs, dict) or set(obs) != {VECTOR_KEY, IMAGE_KEY}:
+                shape = ", ".join(map(str, image_shape))
                 raise ValueError(f"this agent was trained on an image env: pass {{'{VECTOR_KEY}': f32[N, "
-                                 f"{self.agent.obs_dim}], '{IMAGE_KEY}': uint8[N, {', '.join(map(str, image_shape))}]}}")
+                                 f"{self.agent.obs_dim}], '{IMAGE_KEY}': uint8[N, {shape}]}}")
             vector, image = np.asarray(obs[VECTOR_KEY], np.float32), np.asarray(obs[IMAGE_KEY])
             if image.ndim != 4 or image.shape[1:] != image_shape or image.shape[0] != vector.shape[0]:
                 raise ValueError(f"expected images of shape (N, {', '.join(map(str, image_shape))}), got {image.shape}")

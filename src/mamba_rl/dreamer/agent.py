@@ -103,7 +103,8 @@ class DreamerAgent:
              is_first: jax.Array, key: jax.Array, explore: bool = True):
         """One posterior step and one action for N environments.
 
-        obs [N, D] (image envs: the dict), is_first [N] bool -> (action [N, A] (continuous in [-1, 1], or one-hot), new carry).
+        obs [N, D] (image envs: the dict), is_first [N] bool -> (action [N, A] (continuous in [-1, 1], or one-hot),
+        new carry).
         The latent is reset only where is_first is set.
         """
         world_model, actor = self.world_model(world_model_params), self.actor(actor_params)

@@ -6,7 +6,8 @@ A meta-environment's observation is either
   ``{"vector": f32[D], "image": uint8[H, W, C]}``, where the vector holds the meta-episode features
   (last reward, t / H).
 
-Batched, the same structure gains a leading axis: ``f32[N, D]`` or ``{"vector": f32[N, D], "image": uint8[N, H, W, C]}``.
+Batched, the same structure gains a leading axis: ``f32[N, D]`` or
+``{"vector": f32[N, D], "image": uint8[N, H, W, C]}``.
 The replay stores the vector under ``obs`` and the image under ``image``, so a vector env's episodes are unchanged.
 """
 
