@@ -144,6 +144,8 @@ def test_replay_keeps_images_as_uint8(tmp_path):
     sample = loaded.sample_full(np.random.default_rng(0), 2, 4)
     assert sample["image"].dtype == np.uint8 and sample["image"].shape == (2, 4, SIZE, SIZE, 3)
     assert (sample["image"] == 7).all()
+    stored = next((tmp_path / "replay").glob("*.npz"))
+    assert stored.stat().st_size < 4 * SIZE * SIZE * 3  # smaller than the raw images alone: written compressed
 
 
 def test_tiny_training_run_on_an_image_env(tmp_path):

@@ -302,7 +302,9 @@ def _write_episode_atomically(path: Path, arrays: Episode) -> None:
     temporary = path.with_name(f".{path.name}.{os.getpid()}{_TEMP_SUFFIX}")
     try:
         with open(temporary, "wb") as file:
-            np.savez(file, **arrays)
+            # uint8 images compress well (large flat areas) and dominate an image env's episode; vectors do not
+            save = np.savez_compressed if any(a.dtype == np.uint8 for a in arrays.values()) else np.savez
+            save(file, **arrays)
             file.flush()
             os.fsync(file.fileno())
         os.replace(temporary, path)
