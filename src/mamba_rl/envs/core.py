@@ -62,6 +62,15 @@ class FunctionalEnv(abc.ABC):
         raise NotImplementedError(f"{type(self).__name__} has no render(state, task); implement it to render.")
 
 
+def set_task_on_reset(env: gymnasium.Env, options: dict | None, has_task: bool) -> None:
+    """The MetaEnv rule for ``reset``: ``options={'task': task}`` sets the task; otherwise a first reset (no task
+    set yet) samples one from ``env.np_random``, and later resets keep the task. Call after ``super().reset``."""
+    if options and "task" in options:
+        env.set_task(options["task"])
+    elif not has_task:
+        env.set_task(env.sample_task(env.np_random))
+
+
 def check_episode_lengths(sub_episode_length: int, num_sub_episodes: int) -> None:
     """ValueError unless T >= 1 and K >= 1 (shared by every family's constructor)."""
     if sub_episode_length < 1 or num_sub_episodes < 1:
@@ -226,10 +235,7 @@ class GymnasiumFace(gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        if options and "task" in options:
-            self.set_task(options["task"])
-        if self._task is None:
-            self.set_task(self.sample_task(self.np_random))
+        set_task_on_reset(self, options, has_task=self._task is not None)
         if seed is not None or self._key is None:
             self._key = jax_key_from_rng(self.np_random)
         self._key, reset_key = jax.random.split(self._key)

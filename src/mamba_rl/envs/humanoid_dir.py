@@ -52,7 +52,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from mamba_rl.envs.core import check_episode_lengths
+from mamba_rl.envs.core import check_episode_lengths, set_task_on_reset
 from mamba_rl.envs.reacher import INSTALL_HINT
 
 OBS_DIM = 348
@@ -196,10 +196,7 @@ class HumanoidDir(gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        if options and "task" in options:
-            self.set_task(options["task"])
-        if self._direction is None:
-            self.set_task(self.sample_task(self.np_random))
+        set_task_on_reset(self, options, has_task=self._direction is not None)
         noise = RESET_NOISE_SCALE
         self._mujoco.mj_resetData(self.model, self.data)
         # drawn in Gymnasium's order (qpos, then qvel), so a seed gives Humanoid-v5's start

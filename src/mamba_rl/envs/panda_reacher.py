@@ -61,7 +61,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from mamba_rl.envs.core import check_episode_lengths
+from mamba_rl.envs.core import check_episode_lengths, set_task_on_reset
 
 GOAL_CENTRE = (0.0384, 0.0, 0.075)  # the end-effector start (x, y) at the goal height
 GOAL_CIRCLE_RADIUS = 0.15
@@ -275,10 +275,7 @@ class PandaReacher(gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        if options and "task" in options:
-            self.set_task(options["task"])
-        if self._goal is None:
-            self.set_task(self.sample_task(self.np_random))
+        set_task_on_reset(self, options, has_task=self._goal is not None)
         self.robot.reset()  # panda-gym's neutral joint angles, at rest
         self._last_reward = 0.0
         self._steps = 0

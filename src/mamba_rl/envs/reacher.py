@@ -46,6 +46,8 @@ from typing import Any, NamedTuple
 import gymnasium
 import numpy as np
 
+from mamba_rl.envs.core import set_task_on_reset
+
 GOAL_DISC_RADIUS = 0.195
 GOAL_RADIUS = 0.05
 CONTROL_COST_WEIGHT = 0.01
@@ -249,10 +251,7 @@ class ReacherN(gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        if options and "task" in options:
-            self.set_task(options["task"])
-        if self._goals is None:
-            self.set_task(self.sample_task(self.np_random))
+        set_task_on_reset(self, options, has_task=self._goals is not None)
         self.set_joint_state(START_JOINT_ANGLES)
         self._current_goal = 0
         self._goals_reached = 0
