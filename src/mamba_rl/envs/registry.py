@@ -23,6 +23,9 @@ from typing import Any, Callable, NamedTuple
 
 import gymnasium
 
+from mamba_rl.envs import humanoid_dir as _humanoid  # the physics modules import no simulator
+from mamba_rl.envs import panda_reacher as _panda
+from mamba_rl.envs import visual_reacher as _visual_reacher
 from mamba_rl.envs.core import FunctionalEnv, GymnasiumFace, action_space_of, observation_space_of
 from mamba_rl.envs.escape_room import EscapeRoom
 from mamba_rl.envs.meta import MetaEpisodeFn
@@ -190,7 +193,12 @@ for _num_rooms in range(1, 9):  # Rooms-N, N = 1..8; Rooms(num_rooms=...) builds
     )
 
 
-_REACHER_EXTRA_NOTE = "" if dm_control_available() else f" [needs {INSTALL_HINT}]"
+def _extra_note(available: bool, install_hint: str) -> str:
+    """What `mamba-rl envs` appends to a physics family's description when its extra is missing."""
+    return "" if available else f" [needs {install_hint}]"
+
+
+_REACHER_EXTRA_NOTE = _extra_note(dm_control_available(), INSTALL_HINT)
 for _num_goals in range(1, 5):  # Reacher-N, N = 1..4; ReacherN(num_goals=...) builds any other N
     register_gymnasium_only(
         f"mamba_rl/Reacher{_num_goals}-v0",
@@ -209,8 +217,6 @@ for _num_goals in range(1, 5):  # Reacher-N, N = 1..4; ReacherN(num_goals=...) b
 
 
 # Panda Reacher: panda-gym's Panda arm (pybullet) finds a hidden goal from images; needs the `panda` extra
-from mamba_rl.envs import panda_reacher as _panda  # noqa: E402  (imports no simulator)
-
 register_gymnasium_only(
     "mamba_rl/PandaReacher-v0",
     "PandaReacher",
@@ -220,15 +226,12 @@ register_gymnasium_only(
         "action_space": str(_panda.panda_action_space()),
         "T": _panda.SUB_EPISODE_LENGTH,
         "K": _panda.NUM_SUB_EPISODES,
-        "description": _panda.DESCRIPTION
-        + ("" if _panda.pybullet_available() else f" [needs {_panda.INSTALL_HINT}]"),
+        "description": _panda.DESCRIPTION + _extra_note(_panda.pybullet_available(), _panda.INSTALL_HINT),
     },
 )
 
 
 # The visual Reacher: Reacher-1 with 64x64 RGB image observations, T x K = 300 x 2; needs the `mujoco` extra
-from mamba_rl.envs import visual_reacher as _visual_reacher  # noqa: E402  (imports no simulator)
-
 register_gymnasium_only(
     "mamba_rl/VisualReacher-v0",
     "VisualReacher",
@@ -244,8 +247,6 @@ register_gymnasium_only(
 
 
 # Humanoid-Dir: Gymnasium's MuJoCo humanoid walks in a hidden direction, T x K = 200 x 2; needs the `mujoco` extra
-from mamba_rl.envs import humanoid_dir as _humanoid  # noqa: E402  (imports no simulator)
-
 register_gymnasium_only(
     "mamba_rl/HumanoidDir-v0",
     "HumanoidDir",
@@ -255,6 +256,6 @@ register_gymnasium_only(
         "action_space": str(_humanoid.humanoid_action_space()),
         "T": _humanoid.SUB_EPISODE_LENGTH,
         "K": _humanoid.NUM_SUB_EPISODES,
-        "description": _humanoid.DESCRIPTION + ("" if _humanoid.mujoco_available() else f" [needs {INSTALL_HINT}]"),
+        "description": _humanoid.DESCRIPTION + _extra_note(_humanoid.mujoco_available(), INSTALL_HINT),
     },
 )
