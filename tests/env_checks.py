@@ -56,6 +56,19 @@ def check_registered_env(env_id):
     check_env(gymnasium.make(env_id).unwrapped, skip_render_check=False)
 
 
+def render_registered_env(env_id):
+    """The first frame of ``gymnasium.make(env_id, render_mode='rgb_array')`` after ``reset(seed=0)``; the test is
+    skipped where no headless OpenGL backend works (the physics envs raise RuntimeError then)."""
+    env = gymnasium.make(env_id, render_mode="rgb_array")
+    try:
+        env.reset(seed=0)
+        return env.render()
+    except RuntimeError as error:
+        pytest.skip(f"no headless OpenGL here: {error}")
+    finally:
+        env.close()
+
+
 def run_whole_meta_episode(vector, obs, sample_actions, last_step, final_actions, check_step=None):
     """Step ``vector`` (just reset, with first observation ``obs``) through one whole meta-episode.
 

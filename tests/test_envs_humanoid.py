@@ -12,7 +12,7 @@ pytest.importorskip("mujoco")
 
 import gymnasium  # noqa: E402
 
-from env_checks import assert_seeding_reproduces, check_registered_env  # noqa: E402
+from env_checks import assert_seeding_reproduces, check_registered_env, render_registered_env  # noqa: E402
 from mamba_rl.envs import MetaEpisode, make_vector  # noqa: E402
 from mamba_rl.envs.humanoid_dir import HumanoidDir, is_upright, sample_direction  # noqa: E402
 from mamba_rl.envs.humanoid_policy import HumanoidReferencePolicy, reference_policy_returns  # noqa: E402
@@ -179,15 +179,9 @@ def test_gymnasium_checker_passes():
 
 
 def test_render_is_an_rgb_array():
-    env = gymnasium.make("mamba_rl/HumanoidDir-v0", render_mode="rgb_array")
-    env.reset(seed=0)
-    try:
-        image = env.render()
-    except RuntimeError as error:
-        pytest.skip(f"no headless OpenGL here: {error}")
+    image = render_registered_env("mamba_rl/HumanoidDir-v0")
     assert image.dtype == np.uint8 and image.shape == (64, 64, 3)
     assert image.std() > 10  # not a blank frame
-    env.close()
 
 
 def test_meta_episode_early_end_starts_the_next_sub_episode():

@@ -8,9 +8,12 @@ import pytest
 
 pytest.importorskip("dm_control")
 
-import gymnasium  # noqa: E402
-
-from env_checks import assert_seeding_reproduces, check_registered_env, run_whole_meta_episode  # noqa: E402
+from env_checks import (  # noqa: E402
+    assert_seeding_reproduces,
+    check_registered_env,
+    render_registered_env,
+    run_whole_meta_episode,
+)
 from mamba_rl.envs import make_vector  # noqa: E402
 from mamba_rl.envs.reacher import GOAL_DISC_RADIUS, START_JOINT_ANGLES, ReacherN, sample_goals  # noqa: E402
 from mamba_rl.envs.reacher_policy import (  # noqa: E402
@@ -118,12 +121,7 @@ def test_gymnasium_checker_passes():
 
 
 def test_render_is_an_rgb_array():
-    env = gymnasium.make("mamba_rl/Reacher2-v0", render_mode="rgb_array")
-    env.reset(seed=0)
-    try:
-        image = env.render()
-    except RuntimeError as error:
-        pytest.skip(f"no headless OpenGL here: {error}")
+    image = render_registered_env("mamba_rl/Reacher2-v0")
     assert image.dtype == np.uint8 and image.shape == (64, 64, 3)
 
 

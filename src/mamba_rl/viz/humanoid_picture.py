@@ -16,7 +16,7 @@ import gymnasium
 import numpy as np
 from matplotlib.figure import Figure
 
-from mamba_rl.viz.trajectories import SUB_EPISODE_COLOURS, TASK_COLOUR
+from mamba_rl.viz.trajectories import TASK_COLOUR, draw_sub_episode_path
 
 _INSET_SIZE = 128  # pixels of the rendered frame
 
@@ -88,12 +88,8 @@ def draw(env_id: str, seed: int, path: Path) -> dict[str, Any]:
     )
     axes.plot([], [], color=TASK_COLOUR, linewidth=2.5, label=f"hidden direction {np.degrees(episode['task']):.0f} deg")
     for k, trail in enumerate(trails):
-        colour = SUB_EPISODE_COLOURS[k % len(SUB_EPISODE_COLOURS)]
         label = f"sub-episode {k + 1}: return {episode['sub_episode_returns'][k]:.1f} ({len(trail) - 1} steps)"
-        linewidth = 1.2 + 1.3 * (len(trails) - 1 - k)  # later paths on top of, and thinner than, earlier ones
-        axes.plot(trail[:, 0], trail[:, 1], color=colour, linewidth=linewidth, label=label)
-        axes.plot(*trail[0], marker="o", markersize=4, color=colour)
-        axes.plot(*trail[-1], marker="x", markersize=6, color=colour)
+        draw_sub_episode_path(axes, trail, k, len(trails), label)
     axes.set_xlim(centre[0] - half_span, centre[0] + half_span)
     axes.set_ylim(centre[1] - half_span, centre[1] + half_span)
     axes.set_aspect("equal")

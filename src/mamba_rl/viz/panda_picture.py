@@ -17,7 +17,7 @@ from matplotlib.patches import Circle
 
 from mamba_rl.envs.panda_policy import PandaReferencePolicy, run_meta_episode
 from mamba_rl.envs.panda_reacher import GOAL_CENTRE, GOAL_CIRCLE_RADIUS, PandaReacher, sample_goal
-from mamba_rl.viz.trajectories import SUB_EPISODE_COLOURS, TASK_COLOUR
+from mamba_rl.viz.trajectories import TASK_COLOUR, draw_sub_episode_path
 
 
 def draw(env_id: str, seed: int, path: Path, dpi: int = 80) -> dict[str, Any]:
@@ -43,12 +43,7 @@ def draw(env_id: str, seed: int, path: Path, dpi: int = 80) -> dict[str, Any]:
     num_sub = len(sub_episode_returns)
     for k in range(num_sub):
         trail = episode["positions"][k]  # f64[T + 1, 3]
-        colour = SUB_EPISODE_COLOURS[k % len(SUB_EPISODE_COLOURS)]
-        linewidth = 1.2 + 1.3 * (num_sub - 1 - k)  # later paths on top of, and thinner than, earlier ones
-        axes.plot(trail[:, 0], trail[:, 1], color=colour, linewidth=linewidth,
-                  label=f"sub-episode {k + 1}: return {sub_episode_returns[k]:.0f}")
-        axes.plot(*trail[0, :2], marker="o", markersize=4, color=colour)
-        axes.plot(*trail[-1, :2], marker="x", markersize=6, color=colour)
+        draw_sub_episode_path(axes, trail, k, num_sub, f"sub-episode {k + 1}: return {sub_episode_returns[k]:.0f}")
     axes.annotate("robot base (x = -0.6)", xy=(-0.048, -0.185), xytext=(0.05, -0.185), fontsize=7, color="0.35",
                   va="center", arrowprops={"arrowstyle": "->", "color": "0.5"})
     axes.set_xlim(-0.05, 0.26)

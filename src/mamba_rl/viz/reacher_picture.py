@@ -25,7 +25,7 @@ from matplotlib.patches import Circle
 
 from mamba_rl.envs.reacher import FOREARM_LENGTH, GOAL_DISC_RADIUS, START_JOINT_ANGLES, UPPER_ARM_LENGTH
 from mamba_rl.envs.reacher_policy import ReacherReferencePolicy, forward_kinematics
-from mamba_rl.viz.trajectories import SUB_EPISODE_COLOURS, TASK_COLOUR
+from mamba_rl.viz.trajectories import TASK_COLOUR, draw_sub_episode_path
 
 _VIEW_HALF_WIDTH = 0.27  # metres shown either side of the shoulder (the arm reaches 0.24)
 
@@ -122,12 +122,8 @@ def _draw_arena(axes, episode: dict[str, Any]) -> None:
 def _draw_paths(axes, episode: dict[str, Any]) -> None:
     paths = episode["paths"]
     for k, trail in enumerate(paths):
-        colour = SUB_EPISODE_COLOURS[k % len(SUB_EPISODE_COLOURS)]
         label = f"sub-episode {k + 1}: return {episode['sub_episode_returns'][k]:.1f}"
-        linewidth = 1.0 + 1.3 * (len(paths) - 1 - k)  # later paths on top of, and thinner than, earlier ones
-        axes.plot(trail[:, 0], trail[:, 1], color=colour, linewidth=linewidth, label=label)
-        axes.plot(*trail[0], marker="o", markersize=4, color=colour)
-        axes.plot(*trail[-1], marker="x", markersize=6, color=colour)
+        draw_sub_episode_path(axes, trail, k, len(paths), label, base_width=1.0)
     axes.legend(loc="upper center", bbox_to_anchor=(0.5, -0.07), ncol=1, fontsize=8, frameon=False)
 
 

@@ -167,6 +167,16 @@ def scripted_meta_episode(env_id: str, seed: int = 0, **env_kwargs: Any) -> dict
 # ----------------------------------------------------------------------------------------------
 
 
+def draw_sub_episode_path(axes, trail, k: int, num_sub_episodes: int, label: str, base_width: float = 1.2) -> None:
+    """Sub-episode ``k``'s path ``trail`` [steps, >= 2] (x, y first) in its colour, from ``o`` to ``x``; earlier
+    sub-episodes are drawn wider, so a path retraced later leaves the earlier one visible."""
+    colour = SUB_EPISODE_COLOURS[k % len(SUB_EPISODE_COLOURS)]
+    linewidth = base_width + 1.3 * (num_sub_episodes - 1 - k)
+    axes.plot(trail[:, 0], trail[:, 1], color=colour, linewidth=linewidth, label=label)
+    axes.plot(*trail[0, :2], marker="o", markersize=4, color=colour)
+    axes.plot(*trail[-1, :2], marker="x", markersize=6, color=colour)
+
+
 def plot_meta_episode(episode: dict[str, Any], path: str | Path, dpi: int = 80) -> Path:
     """Save the picture of a ``scripted_meta_episode`` result as a PNG at ``path``; returns the path."""
     env, task = episode["env"], episode["task"]
@@ -176,15 +186,11 @@ def plot_meta_episode(episode: dict[str, Any], path: str | Path, dpi: int = 80) 
     axes = figure.add_subplot()
     family.draw_task(axes, env, task)
     for k in range(num_sub_episodes):
-        colour = SUB_EPISODE_COLOURS[k % len(SUB_EPISODE_COLOURS)]
         offset = (k - (num_sub_episodes - 1) / 2) * family.path_spread
         steps = episode["positions"][episode["sub_episode"] == k]
         trail = np.concatenate([episode["start_positions"][k : k + 1], steps]) + offset
         label = f"sub-episode {k + 1}: return {episode['sub_episode_returns'][k]:.1f}"
-        linewidth = 1.2 + 1.3 * (num_sub_episodes - 1 - k)  # later paths on top of, and thinner than, earlier ones
-        axes.plot(trail[:, 0], trail[:, 1], color=colour, linewidth=linewidth, label=label)
-        axes.plot(*trail[0], marker="o", markersize=4, color=colour)
-        axes.plot(*trail[-1], marker="x", markersize=6, color=colour)
+        draw_sub_episode_path(axes, trail, k, num_sub_episodes, label)
     axes.set_aspect("equal")
     axes.set_title(f"{episode['env_id']}, scripted policy: return {episode['return']:.1f}", fontsize=10)
     axes.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=min(num_sub_episodes, 3), fontsize=8,
