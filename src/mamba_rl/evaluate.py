@@ -112,7 +112,7 @@ class Policy:
             vector = np.asarray(obs, np.float32)
         if vector.ndim != 2 or vector.shape[1] != self.agent.obs_dim:
             raise ValueError(f"expected observations of shape (N, {self.agent.obs_dim}), got {vector.shape}")
-        return vector if image_shape is None else {VECTOR_KEY: vector, IMAGE_KEY: image.astype(np.uint8)}
+        return vector if image_shape is None else {VECTOR_KEY: vector, IMAGE_KEY: image.astype(np.uint8, copy=False)}
 
 
 def evaluate_policy(policy: Policy, episodes: int = 1000, seed: int = HELD_OUT_SEED,
