@@ -264,7 +264,7 @@ def test_bfloat16_compute_keeps_float32_state_and_tracks_float32(continuous):
     actions, carry = agent.act(state.world_model, state.actor, carry, jnp.zeros((N, OBS_DIM)), jnp.ones(N, bool),
                                jax.random.PRNGKey(2))
     assert actions.dtype == jnp.float32 and carry.deter.dtype == jnp.float32
-    hidden = agent.world_model(state.world_model).rssm.gru_state
+    hidden = agent.world_model(state.world_model).rssm.gru
     assert hidden.dtype == jnp.bfloat16 and hidden.kernel[...].dtype == jnp.float32
 
 

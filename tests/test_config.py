@@ -22,11 +22,35 @@ def test_default_config_is_the_reference_mamba():
     assert c.reward_in_obs and c.time_in_obs
 
 
-def test_preset_mamba_samples_full_meta_episodes_with_schedule():
+def test_preset_mamba_follows_each_reference_config_schedule():
     c = make_config("mamba", "PRN")
-    assert c.sampling == "full"
-    assert c.wm_horizon_steps > 0
-    assert c.wm_indices > 0
+    assert c.sampling == "full" and c.wm_indices == 64 and c.imag_starts == 512
+    # PRN's reference config: initial_wm_horizon = the whole meta-episode, i.e. no schedule; no pretraining
+    assert c.wm_horizon_steps == 0 and c.pretrain_updates == 0
+    assert make_config("mamba", "EscapeRoom").wm_horizon_steps == 0
+    # Rooms / Reacher: 50 growing over the reference's 5e6 doubled-counter steps = 2.5M real steps
+    rooms = make_config("mamba", "Rooms-3")
+    assert (rooms.initial_wm_horizon, rooms.wm_horizon_steps) == (50, 2_500_000)
+    assert make_config("mamba", "HumanoidDir").wm_horizon_steps == 7_500_000
+    # the schedule on its own, on PRN
+    assert make_config("mamba-schedule", "PRN").wm_horizon_steps > 0
+
+
+def test_reference_world_model_mechanisms_are_on_in_the_mamba_and_dreamer_presets():
+    for preset in ("mamba", "dreamer-tune", "dreamer-vanilla"):
+        c = make_config(preset, "PRN")
+        assert (c.init_scheme, c.reconstruction_window, c.reconstruction_pairing, c.kl_steps) == (
+            "reference", 3, "reference", "all"), preset
+    assert make_config("mamba", "PRN").imag_horizon == 2  # 2 states = 1 imagined transition
+
+
+def test_bad_world_model_mechanism_values_are_rejected():
+    with pytest.raises(ConfigError, match="reconstruction_window"):
+        make_config("mamba", "PRN", {"reconstruction_window": 2})
+    with pytest.raises(ConfigError, match="imag_horizon"):
+        make_config("mamba", "PRN", {"imag_horizon": 1})
+    with pytest.raises(ConfigError, match="kl_steps"):
+        make_config("mamba", "PRN", {"kl_steps": "some"})
 
 
 def test_preset_dreamer_tune():

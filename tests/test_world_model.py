@@ -187,6 +187,8 @@ def test_world_model_loss_is_finite_and_sums_its_terms(model):
     loss, m = loss_and_metrics(model, make_batch(), free_bits=0.0)
     assert np.isfinite(loss)
     expected = m["wm/decoder"] + m["wm/reward"] + m["wm/cont"] + 0.5 * m["wm/dyn_kl"] + 0.1 * m["wm/rep_kl"]
+    expected += m["wm/multi_decoder"] + m["wm/multi_reward"] + m["wm/multi_cont"]
+    assert m["wm/multi_decoder"] > 0
     assert loss == pytest.approx(expected, rel=1e-5)
 
 
@@ -212,7 +214,7 @@ def test_free_bits_clipped_kl_has_no_gradient(model):
     flat = lambda g: np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(g)])  # noqa: E731
     np.testing.assert_allclose(flat(clipped), flat(without_kl), atol=1e-6)
     # the prior and posterior heads get exactly the gradient they get with no KL loss at all
-    for name in ("prior_out", "prior_hidden", "post_out", "post_deter", "post_embed"):
+    for name in ("prior_out", "prior_hidden", "post_out", "post_in"):
         np.testing.assert_allclose(flat(clipped["rssm"][name]), flat(without_kl["rssm"][name]), atol=1e-7)
     # and without the clip the KL does push gradients into both (the comparisons above can fail)
     assert np.abs(flat(unclipped) - flat(without_kl)).max() > 1e-5

@@ -45,6 +45,21 @@ class Config:
     compute_dtype: str = _f("float32", "matmul dtype: float32 (the MAMBA reference) or bfloat16 (DreamerV3's "
                             "default, for GPUs: slower on the 2-core CPU); parameters, norms, distributions and "
                             "losses stay float32", choices=("float32", "bfloat16"))
+    init_scheme: str = _f("reference", "weight initialisation: 'reference' (the MAMBA reference's truncated-normal "
+                          "fan-average over each layer's concatenated inputs, uniform fan-average outputs) or "
+                          "'lecun' (LeCun-normal fan-in per input part: the earlier behaviour, for ablations)",
+                          choices=("reference", "lecun"))
+    reconstruction_window: int = _f(3, "local-reconstruction window w (odd; 0 = off): multi_decoder / multi_reward "
+                                       "/ multi_cont heads on [latent, embedding of a neighbouring step] predict "
+                                       "the step after that neighbour (reference `reconstruction_window`)")
+    reconstruction_pairing: str = _f("reference", "which latent the local-reconstruction heads see: 'reference' "
+                                     "(as the reference computes it: latents tiled while windows interleave, so "
+                                     "most entries pair another random step's latent of the same sequence) or "
+                                     "'local' (the latent of step i with the embeddings of steps i-(w-1)/2.."
+                                     "i+(w-1)/2)", choices=("reference", "local"))
+    kl_steps: str = _f("all", "where the KL terms are taken: 'all' steps of the sequence (the reference) or only "
+                              "the L world-model indices ('indices', the earlier behaviour)",
+                       choices=("all", "indices"))
     units: int = _f(128, "units of the reward, continue, actor and critic MLPs")
     head_layers: int = _f(2, "layers of the reward, continue, actor and critic MLPs")
     bins: int = _f(255, "two-hot bins of the reward and value heads")
@@ -67,7 +82,9 @@ class Config:
                                         "no schedule (full length from the start)")
     horizon_bucket: int = _f(50, "H' is rounded up to a multiple of this, so that each length compiles once")
     # --- behaviour ---
-    imag_horizon: int = _f(10, "imagination horizon")
+    imag_horizon: int = _f(10, "imagination horizon in states, the start included (the reference's meaning): "
+                               "imag_horizon - 1 imagined transitions, actor and critic losses at the first "
+                               "imag_horizon - 1 states")
     discount: float = _f(0.997, "discount")
     lambda_: float = _f(0.95, "lambda of the lambda-returns")
     actor_entropy: float = _f(3e-4, "actor entropy bonus")
@@ -86,7 +103,8 @@ class Config:
     # --- training loop ---
     train_ratio: float = _f(0.01, "updates per collected env step times K: after S steps, do ratio*S/K updates")
     prefill_episodes: int = _f(25, "meta-episodes collected with a random policy before training")
-    pretrain_updates: int = _f(100, "updates right after the prefill")
+    pretrain_updates: int = _f(0, "updates right after the prefill (the reference's `pretrain` 100 are never run "
+                                  "by its loop, so 0)")
     replay_capacity: int = _f(1_000_000, "replay capacity in env steps")
     eval_every: int = _f(30_000, "env steps between evaluations")
     eval_tasks: int = _f(100, "held-out tasks per evaluation (a fixed set, seeded apart from training)")
@@ -105,17 +123,22 @@ class ConfigError(ValueError):
     """A config that cannot work: names the field and the allowed values."""
 
 
-# Per-environment defaults from the reference configs (DESIGN section 5).
+# Per-environment defaults from the reference configs (DESIGN section 5). The horizon schedule follows each
+# reference config: `initial_wm_horizon` equal to the whole meta-episode (PRN, PRN-Wind, Escape Room) means no
+# schedule; elsewhere H' grows from 50 over the reference's `reach_wm_horizon_limit`, which counts its doubled
+# step counter, so half of it in real env steps (5e6 -> 2.5M; Humanoid-Dir 15e6 -> 7.5M).
+_NO_SCHEDULE = dict(wm_horizon_steps=0)
+_PHYSICS_LR = dict(model_lr=2e-4, actor_lr=6e-5, critic_lr=6e-5)
 ENV_DEFAULTS: dict[str, dict[str, Any]] = {
-    "PRN": dict(train_ratio=0.01, imag_horizon=2, encoder_layers=4),
-    "PRN-Wind": dict(train_ratio=0.2, imag_horizon=10, encoder_layers=4),
-    "EscapeRoom": dict(train_ratio=0.2, imag_horizon=10, encoder_layers=4),
-    "Rooms": dict(train_ratio=0.1, imag_horizon=2, encoder_layers=4),
-    "Reacher": dict(train_ratio=0.03, encoder_layers=2, model_lr=2e-4, actor_lr=6e-5, critic_lr=6e-5),
-    "VisualReacher": dict(train_ratio=0.03, encoder_layers=2, model_lr=2e-4, actor_lr=6e-5, critic_lr=6e-5),
-    "PandaReacher": dict(train_ratio=0.06, encoder_layers=2, model_lr=2e-4, actor_lr=6e-5, critic_lr=6e-5),
+    "PRN": dict(train_ratio=0.01, imag_horizon=2, encoder_layers=4, **_NO_SCHEDULE),
+    "PRN-Wind": dict(train_ratio=0.2, imag_horizon=10, encoder_layers=4, **_NO_SCHEDULE),
+    "EscapeRoom": dict(train_ratio=0.2, imag_horizon=10, encoder_layers=4, **_NO_SCHEDULE),
+    "Rooms": dict(train_ratio=0.1, imag_horizon=2, encoder_layers=4, wm_horizon_steps=2_500_000),
+    "Reacher": dict(train_ratio=0.03, encoder_layers=2, wm_horizon_steps=2_500_000, **_PHYSICS_LR),
+    "VisualReacher": dict(train_ratio=0.03, encoder_layers=2, wm_horizon_steps=2_500_000, **_PHYSICS_LR),
+    "PandaReacher": dict(train_ratio=0.06, encoder_layers=2, wm_horizon_steps=2_500_000, **_PHYSICS_LR),
     # The reference gives no Humanoid-Dir train ratio; Reacher's is used (README, deviations).
-    "HumanoidDir": dict(train_ratio=0.03, encoder_layers=2, model_lr=2e-4, actor_lr=6e-5, critic_lr=6e-5),
+    "HumanoidDir": dict(train_ratio=0.03, encoder_layers=2, wm_horizon_steps=7_500_000, **_PHYSICS_LR),
 }
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -127,6 +150,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     # Dreamer-Tune: MAMBA's sizes with DreamerV3's random sub-sequences, no horizon schedule.
     "dreamer-tune": dict(sampling="chunks", wm_indices=0, imag_starts=0, wm_horizon_steps=0),
     "mamba-no-schedule": dict(sampling="full", wm_horizon_steps=0),
+    # The schedule on its own, where the reference config has none (PRN and the other full-horizon families):
+    # H' from 50 to the full meta-episode over the first 200k real env steps.
+    "mamba-schedule": dict(sampling="full", initial_wm_horizon=50, wm_horizon_steps=200_000),
     "mamba-no-reward-obs": dict(sampling="full", reward_in_obs=False),
 }
 
@@ -257,6 +283,12 @@ def validate(config: Config) -> None:
         raise ConfigError("actor_min_std must be > 0 and <= actor_max_std")
     if config.initial_wm_horizon <= 1:
         raise ConfigError(f"initial_wm_horizon must be > 1, got {config.initial_wm_horizon}")
+    if config.imag_horizon < 2:
+        raise ConfigError(f"imag_horizon counts states including the start, so it must be >= 2 (one imagined "
+                          f"transition), got {config.imag_horizon}")
+    if config.reconstruction_window < 0 or (config.reconstruction_window and config.reconstruction_window % 2 == 0):
+        raise ConfigError(f"reconstruction_window must be 0 (off) or an odd number (3 in the reference), got "
+                          f"{config.reconstruction_window}")
     if not isinstance(config.env_kwargs, dict):
         raise ConfigError("env_kwargs must be a mapping of constructor keyword arguments")
 

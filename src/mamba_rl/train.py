@@ -10,6 +10,9 @@ Run directory layout:
 Step counting: `env_steps` counts real environment transitions (the auto-reset steps that only return a first
 observation are not counted). Updates follow the reference `train_ratio` r: after S real steps the agent has
 done r * S / K updates (K sub-episodes), on top of `pretrain_updates` after the random prefill.
+
+Resume restores the agent, the replay, the counters and the training envs' random streams (`rng_state`), so a
+resumed run goes on drawing new tasks; the meta-episodes that were running when it stopped are dropped.
 """
 
 from __future__ import annotations
@@ -137,6 +140,10 @@ class Trainer:
         self.best_return = float(meta["best_return"]) if meta.get("best_return") is not None else -math.inf
         self.last_eval = meta.get("last_eval")
         self._wall_time_base = float(meta.get("wall_time", 0.0))
+        # Continue the training envs' task stream where the checkpoint left it (a run saved before this was
+        # recorded starts it from the seed again).
+        if meta.get("env_rng") is not None:
+            self.env.set_rng_state(meta["env_rng"])
 
     # ----- pieces -----
     def _next_key(self) -> jax.Array:
@@ -178,6 +185,7 @@ class Trainer:
         return {"env_steps": self.env_steps, "updates": self.updates, "wall_time": self.wall_time(),
                 "best_return": None if not math.isfinite(self.best_return) else self.best_return,
                 "last_eval": self.last_eval, "replay_next_index": self.replay.next_index,
+                "env_rng": self.env.rng_state(),
                 "config": self.config.to_dict()}
 
     def save(self, name: str) -> None:

@@ -26,8 +26,8 @@ class Actor(nnx.Module):
         self.discrete = discrete
         self.min_std, self.max_std, self.unimix = config.actor_min_std, config.actor_max_std, config.unimix
         out = action_dim if discrete else 2 * action_dim
-        self.mlp = MLP(feat_dim, config.head_layers, config.units, out, dtype=jnp.dtype(config.compute_dtype),
-                       rngs=rngs)
+        self.mlp = MLP(feat_dim, config.head_layers, config.units, out, init=config.init_scheme,
+                       dtype=jnp.dtype(config.compute_dtype), rngs=rngs)
 
     def __call__(self, feat: jax.Array):
         """Discrete: log-probs [..., A]. Continuous: (mean, std) [..., A] each."""
@@ -64,8 +64,8 @@ class Actor(nnx.Module):
 
 class Critic(nnx.Module):
     def __init__(self, feat_dim: int, config: Config, *, rngs: nnx.Rngs):
-        self.mlp = MLP(feat_dim, config.head_layers, config.units, config.bins, zero_output=True,
-                       dtype=jnp.dtype(config.compute_dtype), rngs=rngs)
+        self.mlp = MLP(feat_dim, config.head_layers, config.units, config.bins, outscale=0.0,
+                       init=config.init_scheme, dtype=jnp.dtype(config.compute_dtype), rngs=rngs)
 
     def __call__(self, feat: jax.Array) -> jax.Array:
         return self.mlp(feat)  # two-hot logits [..., bins]
@@ -110,7 +110,7 @@ class Imagined(NamedTuple):
 
 def imagine(world_model: WorldModel, actor: Actor, start: LatentState, start_cont: jax.Array, horizon: int,
             discount: float, bins: jax.Array, key: jax.Array) -> Imagined:
-    """Roll the prior forward `horizon` steps from start states [N, ...] under the actor."""
+    """Roll the prior forward `horizon` transitions from start states [N, ...] under the actor."""
     sg = jax.lax.stop_gradient
 
     # A Python loop (unrolled under jit): the horizon is short, and unrolling lets XLA fuse across steps,
@@ -141,7 +141,8 @@ def actor_loss(actor: Actor, world_model: WorldModel, critic: Critic, norm: Retu
                start_cont: jax.Array, key: jax.Array, config: Config, reinforce: bool):
     """Returns (loss, (imagined trajectory, lambda-returns, new return norm, metrics))."""
     bins = twohot_bins(config.bins)
-    traj = imagine(world_model, actor, start, start_cont, config.imag_horizon, config.discount, bins, key)
+    # imag_horizon counts states, the start included, as the reference's: imag_horizon - 1 transitions.
+    traj = imagine(world_model, actor, start, start_cont, config.imag_horizon - 1, config.discount, bins, key)
     value = twohot_mean(critic(traj.feat), bins)  # [H+1, N]
     returns = lambda_returns(traj.reward, traj.discount, value, config.lambda_)  # [H, N]
     norm, scale = update_return_norm(norm, jax.lax.stop_gradient(returns), config.retnorm_decay)

@@ -4,10 +4,11 @@ State s_t = (deter h_t [D], stoch z_t [S, C] one-hot). One step:
     h_t = GRU(h_{t-1}, img_in(z_{t-1}, a_{t-1}))      prior   p(z_t | h_t)
     posterior q(z_t | h_t, e_t) with e_t the observation embedding.
 
-Linear layers over concatenated inputs are kept as one weight per input part (same function as one weight over
-the concatenation), so that the parts that do not depend on the recurrent state (the embedding and the action)
-are projected for the whole sequence in one large matmul before the scan, and the prior, which depends only on
-h_t, is computed after the scan and only where it is needed.
+Each layer over several inputs is one linear over their concatenation, as in the reference
+(`networks.py: RSSM`, `GRUCell`), initialised as a whole; its input parts can also be projected one at a time
+(`ConcatLinear.part`), so that the parts that do not depend on the recurrent state (the embedding and the
+action) are projected for the whole sequence in one large matmul before the scan, and the prior, which depends
+only on h_t, is computed after the scan.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import jax.numpy as jnp
 from flax import nnx
 
 from mamba_rl.dreamer.dists import categorical_mode, straight_through_gumbel, straight_through_sample, unimix_logits
-from mamba_rl.dreamer.nets import NormDense, norm
+from mamba_rl.dreamer.nets import ConcatLinear, NormDense, hidden_init, norm
 
 
 class LatentState(NamedTuple):
@@ -35,32 +36,29 @@ def features(state: LatentState) -> jax.Array:
 
 class RSSM(nnx.Module):
     def __init__(self, embed_dim: int, action_dim: int, *, deter: int, hidden: int, stoch: int, classes: int,
-                 unimix: float, dtype=jnp.float32, rngs: nnx.Rngs):
-        """dtype: the matmul dtype (float32, or DreamerV3's bfloat16); states, norms and log-probs stay float32."""
+                 unimix: float, init: str = "reference", dtype=jnp.float32, rngs: nnx.Rngs):
+        """dtype: the matmul dtype (float32, or DreamerV3's bfloat16); states, norms and log-probs stay float32.
+        init: 'reference' or 'lecun' (see `nets`)."""
         self.deter_dim, self.stoch_dim, self.classes, self.unimix = deter, stoch, classes, unimix
         flat = stoch * classes
-        dense = lambda i, o: nnx.Linear(i, o, use_bias=False, dtype=dtype, rngs=rngs)  # noqa: E731
         # img_in: [z, a] -> hidden
-        self.img_in_stoch = dense(flat, hidden)
-        self.img_in_action = dense(action_dim, hidden)
+        self.img_in = ConcatLinear((flat, action_dim), hidden, init=init, dtype=dtype, rngs=rngs)
         self.img_in_norm = norm(hidden, rngs=rngs)
         # LayerNorm GRU: [x, h] -> (reset, candidate, update)
-        self.gru_input = dense(hidden, 3 * deter)
-        self.gru_state = dense(deter, 3 * deter)
+        self.gru = ConcatLinear((hidden, deter), 3 * deter, init=init, dtype=dtype, rngs=rngs)
         self.gru_norm = norm(3 * deter, rngs=rngs)
         # prior: h -> logits
-        self.prior_hidden = NormDense(deter, hidden, dtype=dtype, rngs=rngs)
-        self.prior_out = nnx.Linear(hidden, flat, dtype=dtype, rngs=rngs)
+        self.prior_hidden = NormDense(deter, hidden, init=init, dtype=dtype, rngs=rngs)
+        self.prior_out = nnx.Linear(hidden, flat, kernel_init=hidden_init(init), dtype=dtype, rngs=rngs)
         # posterior: [h, e] -> logits
-        self.post_deter = dense(deter, hidden)
-        self.post_embed = dense(embed_dim, hidden)
+        self.post_in = ConcatLinear((deter, embed_dim), hidden, init=init, dtype=dtype, rngs=rngs)
         self.post_norm = norm(hidden, rngs=rngs)
-        self.post_out = nnx.Linear(hidden, flat, dtype=dtype, rngs=rngs)
+        self.post_out = nnx.Linear(hidden, flat, kernel_init=hidden_init(init), dtype=dtype, rngs=rngs)
         self.initial_deter = nnx.Param(jnp.zeros((deter,)))  # learned initial state, tanh-squashed
 
     # ----- pieces -----
     def _gru(self, deter: jax.Array, x: jax.Array) -> jax.Array:
-        parts = self.gru_norm(self.gru_input(x) + self.gru_state(deter))
+        parts = self.gru_norm(self.gru(x, deter))
         reset, cand, update = jnp.split(parts, 3, -1)
         reset = jax.nn.sigmoid(reset)
         cand = jnp.tanh(reset * cand)
@@ -69,7 +67,15 @@ class RSSM(nnx.Module):
 
     def _img_in(self, stoch: jax.Array, action_proj: jax.Array) -> jax.Array:
         flat = stoch.reshape(*stoch.shape[:-2], -1)
-        return jax.nn.silu(self.img_in_norm(self.img_in_stoch(flat) + action_proj))
+        return jax.nn.silu(self.img_in_norm(self.img_in.part(0, flat) + action_proj))
+
+    def project_action(self, action: jax.Array) -> jax.Array:
+        """The action's part of img_in: [..., A] -> [..., hidden]."""
+        return self.img_in.part(1, action)
+
+    def project_embed(self, embed: jax.Array) -> jax.Array:
+        """The embedding's part of the posterior layer: [..., E] -> [..., hidden]."""
+        return self.post_in.part(1, embed)
 
     def _to_log_probs(self, logits: jax.Array) -> jax.Array:
         logits = logits.astype(jnp.float32).reshape(*logits.shape[:-1], self.stoch_dim, self.classes)
@@ -80,7 +86,7 @@ class RSSM(nnx.Module):
         return self._to_log_probs(self.prior_out(self.prior_hidden(deter)))
 
     def _post_log_probs(self, deter: jax.Array, embed_proj: jax.Array) -> jax.Array:
-        hidden = jax.nn.silu(self.post_norm(self.post_deter(deter) + embed_proj))
+        hidden = jax.nn.silu(self.post_norm(self.post_in.part(0, deter) + embed_proj))
         return self._to_log_probs(self.post_out(hidden))
 
     def initial_state(self, batch_shape: tuple[int, ...]) -> LatentState:
@@ -92,7 +98,7 @@ class RSSM(nnx.Module):
     # ----- steps -----
     def img_step(self, state: LatentState, action: jax.Array, key: jax.Array) -> LatentState:
         """Prior step used in imagination: [N, ...] -> [N, ...]."""
-        deter = self._gru(state.deter, self._img_in(state.stoch, self.img_in_action(action)))
+        deter = self._gru(state.deter, self._img_in(state.stoch, self.project_action(action)))
         log_probs = self.prior_log_probs(deter)
         stoch = straight_through_sample(key, log_probs)
         return LatentState(deter, stoch)
@@ -101,8 +107,8 @@ class RSSM(nnx.Module):
                  key: jax.Array) -> LatentState:
         """Posterior step used when acting: resets to the initial state where is_first [N]."""
         state, prev_action = self._reset(state, prev_action, is_first)
-        deter = self._gru(state.deter, self._img_in(state.stoch, self.img_in_action(prev_action)))
-        log_probs = self._post_log_probs(deter, self.post_embed(embed))
+        deter = self._gru(state.deter, self._img_in(state.stoch, self.project_action(prev_action)))
+        log_probs = self._post_log_probs(deter, self.project_embed(embed))
         return LatentState(deter, straight_through_sample(key, log_probs))
 
     def _reset(self, state: LatentState, prev_action: jax.Array, is_first: jax.Array):
@@ -121,8 +127,8 @@ class RSSM(nnx.Module):
         """
         batch, length = is_first.shape
         prev_action = prev_action * (~is_first)[..., None]
-        action_proj = self.img_in_action(prev_action)  # [B, T, H]
-        embed_proj = self.post_embed(embed)  # [B, T, H]
+        action_proj = self.project_action(prev_action)  # [B, T, H]
+        embed_proj = self.project_embed(embed)  # [B, T, H]
         gumbel = jax.random.gumbel(key, (length, batch, self.stoch_dim, self.classes))  # [T, B, S, C]
         init = self.initial_state((batch,))
 

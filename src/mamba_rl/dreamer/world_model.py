@@ -20,28 +20,42 @@ from mamba_rl.dreamer.rssm import RSSM, LatentState, features
 
 
 class WorldModel(nnx.Module):
-    """obs_dim: the (vector part of the) observation; image_shape: (H, W, C) of an image env, else None."""
+    """obs_dim: the (vector part of the) observation; image_shape: (H, W, C) of an image env, else None.
+
+    With `reconstruction_window` w > 0 it also has the reference's local-reconstruction heads (`multi_decoder`,
+    `multi_reward`, `multi_cont`): the same architectures as the main heads, on [latent features, an encoder
+    embedding of a neighbouring step], predicting the step after that neighbour (see `window_pairs`).
+    """
 
     def __init__(self, obs_dim: int, action_dim: int, config: Config, image_shape: tuple[int, int, int] | None = None,
                  *, rngs: nnx.Rngs):
         c = config
         feat_dim = c.stoch * c.classes + c.deter
-        dtype = jnp.dtype(c.compute_dtype)
-        # creation order (encoder, RSSM, decoder) fixes how the seed initialises each part
+        kw = dict(init=c.init_scheme, dtype=jnp.dtype(c.compute_dtype), rngs=rngs)
+        # creation order (encoder, RSSM, decoder, heads) fixes how the seed initialises each part
         if image_shape is None:
-            self.encoder = VectorEncoder(obs_dim, c.encoder_layers, c.encoder_units, dtype=dtype, rngs=rngs)
+            self.encoder = VectorEncoder(obs_dim, c.encoder_layers, c.encoder_units, **kw)
         else:
             self.encoder = ImageVectorEncoder(image_shape, obs_dim, c.cnn_depth, c.encoder_layers, c.encoder_units,
-                                              dtype=dtype, rngs=rngs)
+                                              **kw)
         self.rssm = RSSM(self.encoder.embed_dim, action_dim, deter=c.deter, hidden=c.hidden, stoch=c.stoch,
-                         classes=c.classes, unimix=c.unimix, dtype=dtype, rngs=rngs)
-        if image_shape is None:
-            self.decoder = VectorDecoder(feat_dim, obs_dim, c.encoder_layers, c.encoder_units, dtype=dtype, rngs=rngs)
-        else:
-            self.decoder = ImageVectorDecoder(feat_dim, image_shape, obs_dim, c.cnn_depth, c.encoder_layers,
-                                              c.encoder_units, dtype=dtype, rngs=rngs)
-        self.reward_head = MLP(feat_dim, c.head_layers, c.units, c.bins, zero_output=True, dtype=dtype, rngs=rngs)
-        self.cont_head = MLP(feat_dim, c.head_layers, c.units, 1, dtype=dtype, rngs=rngs)
+                         classes=c.classes, unimix=c.unimix, **kw)
+
+        def heads(in_dim: int):
+            if image_shape is None:
+                decoder = VectorDecoder(in_dim, obs_dim, c.encoder_layers, c.encoder_units, **kw)
+            else:
+                decoder = ImageVectorDecoder(in_dim, image_shape, obs_dim, c.cnn_depth, c.encoder_layers,
+                                             c.encoder_units, **kw)
+            reward = MLP(in_dim, c.head_layers, c.units, c.bins, outscale=0.0, **kw)
+            cont = MLP(in_dim, c.head_layers, c.units, 1, **kw)
+            return decoder, reward, cont
+
+        self.decoder, self.reward_head, self.cont_head = heads(feat_dim)
+        self.window = c.reconstruction_window
+        if self.window:
+            self.multi_decoder, self.multi_reward_head, self.multi_cont_head = heads(feat_dim
+                                                                                     + self.encoder.embed_dim)
 
 
 class Batch(NamedTuple):
@@ -68,8 +82,46 @@ def gather_time(x: jax.Array, index: jax.Array) -> jax.Array:
     return jax.vmap(lambda xb, ib: xb[ib])(x, index)
 
 
+def window_pairs(index: jax.Array, length: int, window: int, pairing: str):
+    """Index pattern of the local-reconstruction heads for L sampled steps and a window of w (odd).
+
+    index [B, L] -> (latent [B, L*w] positions into the L sampled latents, embed_time [B, L*w], target_time
+    [B, L*w], valid [B, L*w] bool). Entry n = l*w + k (k = 0..w-1) takes the embedding of step
+    index[l] + k - (w-1)/2 and predicts step index[l] + k - (w-1)/2 + 1; it is valid when that target lies in
+    1..T-1 (the first step has no predecessor; embeddings outside the sequence only meet invalid targets).
+    pairing 'reference': the latent is the (n mod L)-th sampled one, as the reference's `feat.repeat(1, w, 1)`
+    tiles the latents while `tools.py: window_data_repeat` interleaves the windows (`models.py:
+    WorldModel._compute_prediction_losses`), so for L = 64, w = 3 all but 4 of the 192 entries pair the latent
+    of another random step of the same sequence; 'local': the latent of step index[l] itself.
+    """
+    batch, count = index.shape
+    n = jnp.arange(count * window)  # [L*w]
+    centre = n // window  # l
+    offset = n % window - (window - 1) // 2  # k - (w-1)/2
+    latent = n % count if pairing == "reference" else centre
+    embed_time = index[:, centre] + offset[None]  # [B, L*w]
+    target_time = embed_time + 1
+    valid = (target_time >= 1) & (target_time <= length - 1)
+    embed_time = jnp.where((embed_time >= 0) & (embed_time < length), embed_time, 0)  # padding copies step 0
+    return (jnp.broadcast_to(latent, (batch, count * window)), embed_time, jnp.clip(target_time, 0, length - 1),
+            valid)
+
+
+def _head_losses(decoder, reward_head, cont_head, feat: jax.Array, obs, reward: jax.Array, is_terminal: jax.Array,
+                 bins: jax.Array) -> dict[str, jax.Array]:
+    """Per-entry losses of one set of heads on inputs feat [B, N, F'] and targets [B, N, ...] -> {name: [B, N]}."""
+    cont_target = 1.0 - is_terminal.astype(jnp.float32)
+    return {"decoder": decoder.loss(feat, obs), "reward": twohot_loss(reward_head(feat), reward, bins),
+            "cont": _bernoulli_loss(cont_head(feat)[..., 0], cont_target)}
+
+
 def world_model_loss(model: WorldModel, batch: Batch, key: jax.Array, config: Config):
-    """Returns (loss, (posterior states [B, T, ...], metrics)). Loss terms are masked means over L indices."""
+    """Returns (loss, (posterior states [B, T, ...], metrics)).
+
+    The loss is, as the reference's, the sum of: the prediction losses' masked means over the L indices; the
+    KL terms' masked means over every step (`kl_steps='all'`) or over the L indices; and the
+    local-reconstruction heads' means over their L*w entries (edge entries count as zeros, as the reference's).
+    """
     observe_key, index_key = jax.random.split(key)
     embed = model.encoder(batch.obs)  # [B, T, E]
     states, post_log_probs = model.rssm.observe(embed, batch.action, batch.is_first, observe_key,
@@ -79,29 +131,43 @@ def world_model_loss(model: WorldModel, batch: Batch, key: jax.Array, config: Co
     picked = LatentState(take(states.deter), take(states.stoch))
     feat = features(picked)  # [B, L, F]
     weight = take(batch.mask)  # [B, L]
+    bins = twohot_bins(config.bins)
+    mean = lambda x, w: jnp.sum(x * w) / jnp.maximum(jnp.sum(w), 1.0)  # noqa: E731
 
-    decoder_loss = model.decoder.loss(feat, jax.tree_util.tree_map(take, batch.obs))
-    reward_loss = twohot_loss(model.reward_head(feat), take(batch.reward), twohot_bins(config.bins))
-    cont_target = 1.0 - take(batch.is_terminal).astype(jnp.float32)
-    cont_logit = model.cont_head(feat)[..., 0]
-    cont_loss = _bernoulli_loss(cont_logit, cont_target)
+    losses = _head_losses(model.decoder, model.reward_head, model.cont_head, feat,
+                          jax.tree_util.tree_map(take, batch.obs), take(batch.reward), take(batch.is_terminal), bins)
+    metrics = {f"wm/{name}": mean(value, weight) for name, value in losses.items()}
 
-    post = take(post_log_probs)  # [B, L, S, C]
-    prior = model.rssm.prior_log_probs(picked.deter)  # [B, L, S, C]
+    if config.kl_steps == "all":
+        post, prior_deter, kl_weight = post_log_probs, states.deter, batch.mask  # [B, T, ...]
+    else:
+        post, prior_deter, kl_weight = take(post_log_probs), picked.deter, weight  # [B, L, ...]
+    prior = model.rssm.prior_log_probs(prior_deter)  # [B, T or L, S, C]
     sg = jax.lax.stop_gradient
-    dyn_kl = jnp.sum(categorical_kl(sg(post), prior), -1)  # [B, L], summed over latent variables
+    dyn_kl = jnp.sum(categorical_kl(sg(post), prior), -1)  # summed over latent variables
     rep_kl = jnp.sum(categorical_kl(post, sg(prior)), -1)
-    dyn_loss = jnp.maximum(dyn_kl, config.free_bits)
-    rep_loss = jnp.maximum(rep_kl, config.free_bits)
+    kl_loss = (config.dyn_scale * jnp.maximum(dyn_kl, config.free_bits)
+               + config.rep_scale * jnp.maximum(rep_kl, config.free_bits))
+    loss = mean(sum(losses.values()), weight) + mean(kl_loss, kl_weight)
+    metrics.update({"wm/dyn_kl": mean(dyn_kl, kl_weight), "wm/rep_kl": mean(rep_kl, kl_weight),
+                    "wm/post_entropy": mean(-jnp.sum(jnp.exp(post) * post, (-1, -2)), kl_weight)})
 
-    total = (decoder_loss + reward_loss + cont_loss + config.dyn_scale * dyn_loss + config.rep_scale * rep_loss)
-    mean = lambda x: jnp.sum(x * weight) / jnp.maximum(jnp.sum(weight), 1.0)  # noqa: E731
-    loss = mean(total)
-    metrics = {
-        "wm/loss": loss, "wm/decoder": mean(decoder_loss), "wm/reward": mean(reward_loss),
-        "wm/cont": mean(cont_loss), "wm/dyn_kl": mean(dyn_kl), "wm/rep_kl": mean(rep_kl),
-        "wm/post_entropy": mean(-jnp.sum(jnp.exp(post) * post, (-1, -2))),
-    }
+    if model.window:
+        length = batch.mask.shape[1]
+        latent, embed_time, target_time, valid = window_pairs(index, length, model.window,
+                                                              config.reconstruction_pairing)
+        pair_feat = jnp.concatenate([gather_time(feat, latent), gather_time(embed, embed_time)], -1)  # [B, Lw, F+E]
+        at_target = lambda x: gather_time(x, target_time)  # noqa: E731
+        multi = _head_losses(model.multi_decoder, model.multi_reward_head, model.multi_cont_head, pair_feat,
+                             jax.tree_util.tree_map(at_target, batch.obs), at_target(batch.reward),
+                             at_target(batch.is_terminal), bins)
+        centre_weight = jnp.repeat(weight, model.window, axis=1)  # [B, L*w]: the entry's centre step is real
+        # edge or padding targets, and padding latents (wm_indices=0 takes every step), count as zeros
+        entry_weight = valid * at_target(batch.mask) * gather_time(weight, latent)
+        for name, value in multi.items():
+            metrics[f"wm/multi_{name}"] = mean(value * entry_weight, centre_weight)
+        loss = loss + mean(sum(multi.values()) * entry_weight, centre_weight)
+    metrics["wm/loss"] = loss
     return loss, (states, metrics)
 
 

@@ -68,6 +68,15 @@ class VectorMetaEnv(abc.ABC):
     def current_tasks(self) -> list[Task]:
         """The task each env is running now."""
 
+    @abc.abstractmethod
+    def rng_state(self) -> dict[str, Any]:
+        """Where the task and transition streams stand, as JSON-able data (saved with a checkpoint)."""
+
+    @abc.abstractmethod
+    def set_rng_state(self, state: dict[str, Any]) -> None:
+        """Continue the streams from a `rng_state()`; takes effect at the next `reset()`, which a resumed run
+        calls first, so that it draws new tasks instead of repeating the ones from the start of the run."""
+
     def close(self) -> None:
         """Release resources (no-op unless an implementation holds any)."""
 
@@ -322,10 +331,26 @@ class FunctionalVectorEnv(VectorMetaEnv):
         keys = jax_keys_from_rng(np.random.default_rng(seed), n)
         return _unstack_tasks(self._sample_many(keys), n)
 
+    def rng_state(self) -> dict[str, Any]:
+        """The per-env episode keys; the next reset derives the following meta-episodes' keys from them, as the
+        auto-reset at the end of the running meta-episodes would have."""
+        return {"key_data": self._current_key_data().tolist()}
+
+    def set_rng_state(self, state: dict[str, Any]) -> None:
+        key_data = np.asarray(state["key_data"], np.uint32)
+        if key_data.shape != self._initial_key_data.shape:
+            raise ValueError(f"saved env keys have shape {key_data.shape}, this vector env needs "
+                             f"{self._initial_key_data.shape} (was num_envs changed?)")
+        self._initial_key_data, self._buffer = key_data, None
+
     def current_tasks(self) -> list[Task]:
         if self._buffer is None:
             raise RuntimeError("call reset() first")
         return _unstack_tasks(self._packer.unpack(self._buffer).meta_state.task, self.num_envs)
+
+
+def _spawn_seeds(entropy, n: int) -> list[int]:
+    return [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(entropy).spawn(n)]
 
 
 def _split_each(keys: jax.Array, num: int) -> tuple[jax.Array, ...]:
@@ -373,7 +398,8 @@ class GymnasiumVectorEnv(VectorMetaEnv):
         self.sub_episode_length = first.sub_episode_length
         self.num_sub_episodes = first.num_sub_episodes
         self.meta_episode_length = first.meta_episode_length
-        self._env_seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(self.num_envs)]
+        self._seed, self._resets = int(seed), 0
+        self._env_seeds = _spawn_seeds(seed, self.num_envs)
         self._seeded = False
         self._needs_reset = np.zeros(self.num_envs, bool)
         self._queue: list[Task] = []
@@ -385,6 +411,7 @@ class GymnasiumVectorEnv(VectorMetaEnv):
         seed = None if self._seeded else self._env_seeds[i]
         obs, info = self.envs[i].reset(seed=seed, options=options)
         self._tasks[i] = info["task"]
+        self._resets += 1
         return obs
 
     def reset(self, tasks: Sequence[Task] | None = None) -> Observation:
@@ -432,6 +459,16 @@ class GymnasiumVectorEnv(VectorMetaEnv):
     def sample_tasks(self, n: int, seed: int) -> list[Task]:
         rng = np.random.default_rng(seed)
         return [self.envs[0].sample_task(rng) for _ in range(n)]
+
+    def rng_state(self) -> dict[str, Any]:
+        """The seed and the number of meta-episodes started: a Gymnasium env's generators cannot be read back in
+        general, so a restored env is reseeded from (seed, resets so far), a fresh stream no earlier reset used."""
+        return {"seed": self._seed, "resets": self._resets}
+
+    def set_rng_state(self, state: dict[str, Any]) -> None:
+        self._seed, self._resets = int(state["seed"]), int(state["resets"])
+        self._env_seeds = _spawn_seeds([self._seed, self._resets], self.num_envs)
+        self._seeded = False
 
     def current_tasks(self) -> list[Task]:
         if not self._started:
