@@ -175,3 +175,34 @@ def test_discrete_actions_as_integers_or_one_hot_and_terminal_flag():
         functional.step(np.zeros((2, 2), np.float32))
     with pytest.raises(ValueError, match=r"\[0, 3\)"):
         gymnasium_based.step(np.array([0, 3]))
+
+
+@pytest.mark.parametrize("make", [functional_prn, gymnasium_prn])
+def test_a_restored_rng_state_continues_the_task_stream_instead_of_restarting_it(make):
+    """What a resumed training run relies on: an env rebuilt from the seed and given a saved `rng_state` draws
+    new tasks (not the run's first ones), the same ones each time."""
+    actions = np.zeros((N, 2), np.float32)
+    running = make(seed=0)
+    running.reset()
+    first = goals(running.current_tasks())
+    for _ in range(2 * (H + 1)):  # two meta-episodes per env
+        running.step(actions)
+    saved = running.rng_state()
+
+    def resumed_tasks():
+        env = make(seed=0)
+        env.set_rng_state(saved)
+        env.reset()
+        return goals(env.current_tasks())
+
+    continued = resumed_tasks()
+    assert not np.allclose(continued, first)
+    np.testing.assert_array_equal(continued, resumed_tasks())
+    fresh = make(seed=0)
+    fresh.reset()
+    np.testing.assert_array_equal(goals(fresh.current_tasks()), first)  # without it: the stream restarts
+
+
+def test_functional_rng_state_rejects_another_num_envs():
+    with pytest.raises(ValueError, match="num_envs"):
+        functional_prn(num_envs=2).set_rng_state(functional_prn(num_envs=3).rng_state())

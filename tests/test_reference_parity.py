@@ -206,3 +206,46 @@ def test_imagination_horizon_counts_states_including_the_start(horizon):
                                           start, jnp.ones(3), jax.random.PRNGKey(0), config, False)
     assert traj.feat.shape[0] == horizon  # states 0..H-1
     assert returns.shape == (horizon - 1, 3) and traj.weight.shape == (horizon - 1, 3)  # losses at 0..H-2
+
+
+# ----------------------------------------------------------------------------- the multi-heads learn
+
+def _fit_world_model(reward_rule: str, updates: int = 250) -> float:
+    """Train a tiny world model alone on sequences whose reward at step t is revealed by step t-1's observation
+    ('previous') or by nothing ('random'); returns the multi-reward loss over the last 50 updates."""
+    import optax
+
+    config = make_config("mamba", "PRN", {**TINY, "reconstruction_window": 3, "wm_indices": 16, "units": 32})
+    graph, params = nnx.split(WorldModel(3, 2, config, rngs=nnx.Rngs(0)))
+    tx = optax.adam(3e-3)
+    opt = tx.init(params)
+
+    @jax.jit
+    def update(params, opt, batch, key):
+        loss_fn = lambda p: world_model_loss(nnx.merge(graph, p), batch, key, config)  # noqa: E731
+        (_, (_, metrics)), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
+        step, opt = tx.update(grads, opt, params)
+        return optax.apply_updates(params, step), opt, metrics["wm/multi_reward"]
+
+    rng = np.random.default_rng(0)
+    losses = []
+    for i in range(updates):
+        sign = rng.choice([-1.0, 1.0], size=(8, 32))
+        obs = np.stack([sign, rng.normal(size=(8, 32)), np.zeros((8, 32))], -1).astype(np.float32)
+        reward = np.zeros((8, 32), np.float32)
+        if reward_rule == "previous":
+            reward[:, 1:] = sign[:, :-1] > 0
+        else:
+            reward[:] = rng.random((8, 32)) > 0.5
+        batch = _batch(obs)._replace(reward=jnp.asarray(reward))
+        params, opt, loss = update(params, opt, batch, jax.random.PRNGKey(i))
+        losses.append(float(loss))
+    return float(np.mean(losses[-50:]))
+
+
+def test_multi_heads_fit_a_reward_that_only_the_previous_step_reveals():
+    """The multi-reward head sees another step's latent (reference pairing) and the embedding of step t-1, so it
+    can predict r_t = [o_{t-1} > 0] only through that embedding: it gets near the two-hot floor (~0.35), where a
+    reward nothing reveals stays near the best constant (~0.55). Fails if the pairing or the heads are off."""
+    assert _fit_world_model("previous") < 0.45
+    assert _fit_world_model("random") > 0.48

@@ -16,7 +16,7 @@ import pytest
 
 from mamba_rl.checkpoint import CheckpointError, Checkpointer
 from mamba_rl.config import make_config
-from mamba_rl.evaluate import Policy, load_policy
+from mamba_rl.evaluate import Policy, load_policy, make_env
 from mamba_rl.train import Trainer, TrainingDiverged, updates_due, wm_horizon
 
 # A failed Orbax restore can leave a TensorStore callback that fires after its asyncio loop closed.
@@ -244,6 +244,23 @@ def test_resume_continues_steps_replay_and_updates(base_run, tmp_path):
         assert checkpointer.latest_step("latest") == trainer.env_steps
     finally:
         checkpointer.close()
+
+
+def test_resume_continues_the_training_task_stream(base_run, tmp_path):
+    run_dir = copy_run(base_run, tmp_path)
+    _, meta = restore_onto_agent(base_run, "latest", run_dir)
+    assert meta["env_rng"] is not None
+    trainer = Trainer(None, run_dir, resume=True, progress=False)
+    try:
+        trainer.env.reset()
+        resumed = np.stack([task.goal for task in trainer.env.current_tasks()])
+    finally:
+        trainer.close()
+    config = base_run["config"]
+    fresh = make_env(config, config.num_envs, config.seed)
+    fresh.reset()
+    first = np.stack([task.goal for task in fresh.current_tasks()])
+    assert not np.allclose(resumed, first)  # a resumed run does not replay the run's first tasks
 
 
 def test_diverged_update_raises_and_keeps_latest_checkpoint(base_run, tmp_path, monkeypatch):
