@@ -21,6 +21,11 @@ If OUT/checkpoint.pt exists the run continues from it: agent weights, the three 
 normaliser, the replay (its episode files stay in OUT/train_eps, the order of the in-memory buffer is kept),
 the counters, the python / numpy / torch RNGs and the replay sampler's RNG, and the curve so far.
 
+`--diagnose` trains and collects nothing: it loads OUT/checkpoint.pt into the reference agent and writes the read-out
+of `benchmarks/learning_diagnostics.py` (same selection, same keys, plus `source`, `real_env_steps`, `updates`)
+to --diagnose-out, computed with the reference's own `preprocess`, encoder, `dynamics.observe` (posterior
+sampled), reward head and value head (`.mode()`, the two-hot mean) over each whole meta-episode.
+
 The outer part (any Python 3) writes the evaluation tasks with the project's `.venv/bin/python`, makes sure
 the reference's interpreter exists (`--python`, or `.venv-reference` created in the repository root), then
 re-executes this file under that interpreter with `--driver`. The patches applied to a copy of the reference
@@ -256,6 +261,44 @@ def memory_gb() -> tuple[float, float]:
     return values.get("VmRSS", float("nan")), values.get("VmHWM", float("nan"))
 
 
+def load_reference(args, src_dir: Path):
+    """The patched copy in src_dir, the reference's modules imported from it, and the run's config."""
+    src = prepare_reference_copy(Path(args.reference_dir).resolve(), src_dir)
+    sys.path.insert(0, str(src))
+    import dreamer  # noqa: E402  (the reference's modules, from the patched copy)
+    import parallel
+    import tools
+
+    return dreamer, parallel, tools, build_config(src, tools, args, Path(args.out).resolve())
+
+
+def build_agent(dreamer, tools, config, logger, helper_env, train_eps, dataset_rng):
+    acts = helper_env.action_space
+    config.num_actions = acts.n if hasattr(acts, "n") else acts.shape[0]
+    train_dataset = tools.from_generator(
+        tools.sample_episodes(train_eps, config.batch_length, seed=dataset_rng, sample_first=config.sample_first),
+        config.batch_size)
+    agent = dreamer.Dreamer(helper_env.observation_space, acts, config, logger, train_dataset).to(config.device)
+    agent.requires_grad_(requires_grad=False)
+    return agent
+
+
+def agent_optimizers(agent) -> dict:
+    behavior = agent._task_behavior
+    return {"model": agent._wm._model_opt, "actor": behavior._actor_opt, "value": behavior._value_opt}
+
+
+def restore_agent(agent, checkpoint: dict) -> None:
+    """Weights, the three Adam states and grad scalers, the reward normaliser and the update counters."""
+    agent.load_state_dict(checkpoint["agent"])
+    for name, opt in agent_optimizers(agent).items():
+        opt._opt.load_state_dict(checkpoint["optimizers"][name])
+        opt._scaler.load_state_dict(checkpoint["scalers"][name])
+    agent._task_behavior.reward_ema.values = checkpoint["reward_ema_values"]
+    agent._task_behavior._updates = checkpoint["behavior_updates"]
+    agent._update_count = checkpoint["agent_update_count"]
+
+
 def run_driver(args) -> None:
     import collections
     import functools
@@ -269,14 +312,11 @@ def run_driver(args) -> None:
     warnings.filterwarnings("ignore", category=FutureWarning, message=r".*torch\.cuda\.amp.*")
     torch.set_num_threads(args.threads)
     out = Path(args.out).resolve()
+    if args.diagnose:
+        run_diagnose(args, out)
+        return
     out.mkdir(parents=True, exist_ok=True)
-    src = prepare_reference_copy(Path(args.reference_dir).resolve(), out / "reference_src")
-    sys.path.insert(0, str(src))
-    import dreamer  # noqa: E402  (the reference's modules, from the patched copy)
-    import parallel
-    import tools
-
-    config = build_config(src, tools, args, out)
+    dreamer, parallel, tools, config = load_reference(args, out / "reference_src")
     checkpoint_path = out / "checkpoint.pt"
     resume = checkpoint_path.exists()
     checkpoint = torch.load(checkpoint_path, weights_only=False) if resume else None
@@ -312,7 +352,6 @@ def run_driver(args) -> None:
     state2image = helper_env.state2image if hasattr(helper_env, "state2image") else None
     sample_task = helper_env.sample_task
     acts = helper_env.action_space
-    config.num_actions = acts.n if hasattr(acts, "n") else acts.shape[0]
 
     session_start = time.time()
     if resume:
@@ -354,23 +393,12 @@ def run_driver(args) -> None:
         print(f"prefill done: {steps_taken} real env steps, {len(train_eps)} episode(s) kept in memory")
 
     dataset_rng = np.random.RandomState(0)
-    train_dataset = tools.from_generator(
-        tools.sample_episodes(train_eps, config.batch_length, seed=dataset_rng, sample_first=config.sample_first),
-        config.batch_size)
-    agent = dreamer.Dreamer(helper_env.observation_space, helper_env.action_space, config, logger,
-                            train_dataset).to(config.device)
-    agent.requires_grad_(requires_grad=False)
+    agent = build_agent(dreamer, tools, config, logger, helper_env, train_eps, dataset_rng)
     behavior = agent._task_behavior
-    optimizers = {"model": agent._wm._model_opt, "actor": behavior._actor_opt, "value": behavior._value_opt}
+    optimizers = agent_optimizers(agent)
 
     if resume:
-        agent.load_state_dict(checkpoint["agent"])
-        for name, opt in optimizers.items():
-            opt._opt.load_state_dict(checkpoint["optimizers"][name])
-            opt._scaler.load_state_dict(checkpoint["scalers"][name])
-        behavior.reward_ema.values = checkpoint["reward_ema_values"]
-        behavior._updates = checkpoint["behavior_updates"]
-        agent._update_count = checkpoint["agent_update_count"]
+        restore_agent(agent, checkpoint)
         random.setstate(checkpoint["rng"]["python"])
         np.random.set_state(checkpoint["rng"]["numpy"])
         torch.set_rng_state(checkpoint["rng"]["torch"])
@@ -518,6 +546,59 @@ def run_driver(args) -> None:
           f"{elapsed() / 3600:.2f} h; curve in {out / 'curve.json'}")
 
 
+# the selection of learning_diagnostics.diagnose: of the newest RECENT episode files, the first SEQUENCES with a reward
+DIAGNOSE_RECENT, DIAGNOSE_SEQUENCES = 300, 16
+DIAGNOSE_MEANS = ("real_reward_at_rewarded_steps", "predicted_reward_at_rewarded_steps", "predicted_reward_elsewhere",
+                  "value_at_rewarded_steps", "value_elsewhere", "value_std_over_steps")
+
+
+def run_diagnose(args, out: Path) -> None:
+    """learning_diagnostics.py's read-out for the checkpoint in OUT: nothing is trained, collected or written to OUT."""
+    import tempfile
+
+    import numpy as np
+    import torch
+
+    checkpoint_path = out / "checkpoint.pt"
+    if not checkpoint_path.exists():
+        sys.exit(f"--diagnose: no checkpoint at {checkpoint_path}")
+    checkpoint = torch.load(checkpoint_path, weights_only=False)
+    # the episode files the checkpoint knows (a live run's newer files are left out), oldest first
+    names = sorted(name for name in checkpoint["saved_files"] if (out / "train_eps" / name).exists())
+    files = names[-DIAGNOSE_RECENT:]
+    episodes = [dict(np.load(out / "train_eps" / name)) for name in files]
+    with_reward = [e for e in episodes if e["reward"].max() > 0]
+    rewarded = with_reward[:DIAGNOSE_SEQUENCES]
+    report = {"run": str(out), "checkpoint": "latest", "recent_episodes": len(files),
+              "recent_episodes_with_reward": len(with_reward), "sequences": len(rewarded), "rewarded_steps": 0,
+              "steps": 0, **dict.fromkeys(DIAGNOSE_MEANS), "source": "reference",
+              "real_env_steps": checkpoint["counters"]["real_env_steps"], "updates": checkpoint["counters"]["updates"]}
+    if rewarded:
+        with tempfile.TemporaryDirectory(prefix="reference_src_") as tmp:  # OUT/reference_src may be in use
+            dreamer, _, tools, config = load_reference(args, Path(tmp) / "src")
+            logger = JsonLinesLogger(checkpoint["logger_step"], config.action_repeat, Path(os.devnull))
+            agent = build_agent(dreamer, tools, config, logger, dreamer.make_env(config, "eval"), {}, None)
+            restore_agent(agent, checkpoint)
+            wm, length = agent._wm, min(len(e["reward"]) for e in rewarded)
+            data = wm.preprocess({key: np.stack([e[key][:length] for e in rewarded]) for key in rewarded[0]})
+            torch.manual_seed(0)  # the posterior is sampled, as dynamics.observe does in training
+            with torch.no_grad():
+                post, _ = wm.dynamics.observe(wm.encoder(data), data["action"], data["is_first"])
+                feat = wm.dynamics.get_feat(post)  # [B, T, F]
+                predicted = wm.heads["reward"](feat).mode()[..., 0].numpy()
+                value = agent._task_behavior.value(feat).mode()[..., 0].numpy()
+        real = np.stack([e["reward"][:length] for e in rewarded])
+        hit = real > 0
+        means = (real[hit].mean(), predicted[hit].mean(), predicted[~hit].mean(), value[hit].mean(),
+                 value[~hit].mean(), value.std())
+        report.update(rewarded_steps=int(hit.sum()), steps=int(hit.size),
+                      **{key: float(v) for key, v in zip(DIAGNOSE_MEANS, means)})
+    else:
+        print(f"--diagnose: none of the last {len(files)} replayed meta-episodes has a reward; counts 0, means null")
+    print(json.dumps(report, indent=2))
+    write_json_atomic(Path(args.diagnose_out).resolve() if args.diagnose_out else out / "diagnostics.json", report)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--reference-dir", required=True, help="a checkout of github zoharri/mamba")
@@ -532,14 +613,18 @@ def main() -> None:
     parser.add_argument("--no-curve-copy", action="store_true",
                         help="do not copy the curve to benchmarks/results/reference_prn_curve.json")
     parser.add_argument("--prefill-episodes", type=int, default=None, help=argparse.SUPPRESS)  # smoke tests only
+    parser.add_argument("--diagnose", action="store_true",
+                        help="no training: learning_diagnostics.py's reward / value read-out for OUT/checkpoint.pt")
+    parser.add_argument("--diagnose-out", default=None, help="JSON for --diagnose (default OUT/diagnostics.json)")
     parser.add_argument("--driver", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.driver:
         run_driver(args)
         return
     out = Path(args.out).resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    ensure_eval_tasks(out)
+    if not args.diagnose:
+        out.mkdir(parents=True, exist_ok=True)
+        ensure_eval_tasks(out)
     reexec_driver(ensure_interpreter(args.python), args.threads)
 
 

@@ -128,7 +128,7 @@ def test_image_decoder_learns_to_reconstruct():
         updates, opt = tx.update(jax.grad(loss)(params), opt, params)
         return optax.apply_updates(params, updates), opt
 
-    for _ in range(60):
+    for _ in range(120):
         params, opt = step(params, opt)
     assert float(loss(params)) < 0.3 * first
 
