@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mamba_rl.dreamer.dists import symexp, twohot_bins
+from mamba_rl.dreamer.dists import categorical_kl, symexp, twohot_bins
 from mamba_rl.dreamer.rssm import features
 from mamba_rl.evaluate import load_policy
 
@@ -39,14 +39,19 @@ def diagnose(run_dir: Path, checkpoint: str = "latest", recent: int = 300, seque
         raise SystemExit(f"none of the last {len(files)} replayed meta-episodes has a reward")
     length = min(len(e["reward"]) for e in rewarded)
     stack = lambda key: jnp.asarray(np.stack([e[key][:length] for e in rewarded]))  # noqa: E731  [B, T, ...]
-    states, _ = world_model.rssm.observe(world_model.encoder(stack("obs")), stack("action"), stack("is_first"),
-                                         jax.random.PRNGKey(0))
+    states, post = world_model.rssm.observe(world_model.encoder(stack("obs")), stack("action"), stack("is_first"),
+                                            jax.random.PRNGKey(0))
     feat = features(states)  # [B, T, F]
     bins = twohot_bins(agent.config.bins)
     predicted = two_hot_mean(world_model.reward_head(feat), bins)
     value = two_hot_mean(critic.mlp(feat), bins)
     real = np.asarray(stack("reward"))
     hit = real > 0
+    # What the posterior adds to the prior at a step (nats), and whether the features carry the step's reward at
+    # all: the decoder's reconstruction of the observation's reward entry ([..., -2]; the last is t / H).
+    kl = np.asarray(jnp.sum(categorical_kl(post, world_model.rssm.prior_log_probs(states.deter)), -1))  # [B, T]
+    decoded_reward = np.asarray(symexp(world_model.decoder.mlp(feat)[..., -2])) if agent.config.reward_in_obs \
+        else np.full(real.shape, np.nan)
     return {
         "run": str(run_dir), "checkpoint": checkpoint, "recent_episodes": len(files),
         "recent_episodes_with_reward": int(sum(e["reward"].max() > 0 for e in episodes)),
@@ -56,6 +61,9 @@ def diagnose(run_dir: Path, checkpoint: str = "latest", recent: int = 300, seque
         "predicted_reward_elsewhere": float(predicted[~hit].mean()),
         "value_at_rewarded_steps": float(value[hit].mean()), "value_elsewhere": float(value[~hit].mean()),
         "value_std_over_steps": float(value.std()),
+        "decoded_reward_at_rewarded_steps": float(decoded_reward[hit].mean()),
+        "decoded_reward_elsewhere": float(decoded_reward[~hit].mean()),
+        "posterior_kl_at_rewarded_steps": float(kl[hit].mean()), "posterior_kl_elsewhere": float(kl[~hit].mean()),
     }
 
 
