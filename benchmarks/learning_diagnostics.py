@@ -48,10 +48,11 @@ def diagnose(run_dir: Path, checkpoint: str = "latest", recent: int = 300, seque
     real = np.asarray(stack("reward"))
     hit = real > 0
     # What the posterior adds to the prior at a step (nats), and whether the features carry the step's reward at
-    # all: the decoder's reconstruction of the observation's reward entry ([..., -2]; the last is t / H).
+    # all: the decoder's reconstruction of the observation's reward entry (the observation ends [r, t / H]).
     kl = np.asarray(jnp.sum(categorical_kl(post, world_model.rssm.prior_log_probs(states.deter)), -1))  # [B, T]
-    decoded_reward = np.asarray(symexp(world_model.decoder.mlp(feat)[..., -2])) if agent.config.reward_in_obs \
-        else np.full(real.shape, np.nan)
+    reward_entry = -2 if agent.config.time_in_obs else -1
+    decoded_reward = (np.asarray(symexp(world_model.decoder.mlp(feat)[..., reward_entry]))
+                      if agent.config.reward_in_obs else np.full(real.shape, np.nan))
     return {
         "run": str(run_dir), "checkpoint": checkpoint, "recent_episodes": len(files),
         "recent_episodes_with_reward": int(sum(e["reward"].max() > 0 for e in episodes)),

@@ -21,8 +21,6 @@ from flax import nnx
 from mamba_rl.dreamer.dists import symlog
 
 
-INIT_SCHEMES = ("reference", "lecun")
-
 _TRUNCATED_STD_CORRECTION = 0.87962566103423978  # std of a unit normal truncated to +-2
 
 

@@ -164,9 +164,9 @@ def world_model_loss(model: WorldModel, batch: Batch, key: jax.Array, config: Co
         centre_weight = jnp.repeat(weight, model.window, axis=1)  # [B, L*w]: the entry's centre step is real
         # edge or padding targets, and padding latents (wm_indices=0 takes every step), count as zeros
         entry_weight = valid * at_target(batch.mask) * gather_time(weight, latent)
-        for name, value in multi.items():
-            metrics[f"wm/multi_{name}"] = mean(value * entry_weight, centre_weight)
-        loss = loss + mean(sum(multi.values()) * entry_weight, centre_weight)
+        multi_means = {f"wm/multi_{name}": mean(value * entry_weight, centre_weight) for name, value in multi.items()}
+        metrics.update(multi_means)
+        loss = loss + sum(multi_means.values())
     metrics["wm/loss"] = loss
     return loss, (states, metrics)
 
