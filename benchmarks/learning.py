@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/learning.py --steps 1000000 --out results/learning_prn
 
-Runs (or resumes, if OUT/run exists) `mamba-rl train` with the `mamba` preset and the reference hyperparameters,
+Runs (or resumes, if OUT/run exists) `mamba-rl train` with the `mamba` preset (or --preset) on PRN,
 evaluating on 100 fixed held-out tasks every `--eval-every` steps. Then writes OUT/curve.json and OUT/curve.png
 with the curve, the scripted reference policy's return and a task-ignoring policy's return beside it.
 `--plot-only` redraws from an existing run (e.g. while it is still training).
@@ -56,7 +56,7 @@ def write_curve(out: Path, config) -> dict:
              "updates": [r.get("train/updates") for r in rows],
              "return_mean": [r["eval/return_mean"] for r in rows], "return_std": [r["eval/return_std"] for r in rows],
              "sub_returns": [[r.get(f"eval/sub{k}_mean") for k in range(1, 4)] for r in rows],
-             **scripted_returns(config)}
+             "preset": config.preset, **scripted_returns(config)}
     (out / "curve.json").write_text(json.dumps(curve, indent=2))
     _plot(curve, out / "curve.png")
     return curve
@@ -81,7 +81,7 @@ def _plot(curve: dict, path: Path) -> None:
         ax.axhline(200, color="red", lw=0.8, label="target 200")
         ax.set(xlabel=label)
     axes[0].xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x / 1000:.0f}k"))
-    axes[0].set(ylabel="return (sum of 3 sub-episodes)", title="PRN, mamba preset")
+    axes[0].set(ylabel="return (sum of 3 sub-episodes)", title=f"PRN, {curve.get('preset', 'mamba')} preset")
     axes[0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -94,6 +94,7 @@ def main() -> None:
     parser.add_argument("--out", default="results/learning_prn")
     parser.add_argument("--eval-every", type=int, default=50_000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--preset", default="mamba", help="config preset (e.g. mamba-fast)")
     parser.add_argument("--set", action="append", default=[], help="config override key=value")
     parser.add_argument("--plot-only", action="store_true")
     parser.add_argument("--no-progress", action="store_true")
@@ -101,7 +102,7 @@ def main() -> None:
     out = Path(args.out)
     overrides = {"steps": int(args.steps), "seed": args.seed, "eval_every": args.eval_every,
                  "checkpoint_every": 10_000, **parse_overrides(args.set)}
-    config = make_config("mamba", "PRN", overrides)
+    config = make_config(args.preset, "PRN", overrides)
     if not args.plot_only:
         resume = (out / "run" / "config.json").exists()
         train(config, out / "run", resume=resume, progress=not args.no_progress)

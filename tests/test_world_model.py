@@ -13,7 +13,8 @@ from flax import nnx
 
 from mamba_rl.config import make_config
 from mamba_rl.dreamer.rssm import LatentState
-from mamba_rl.dreamer.world_model import Batch, WorldModel, gather_time, sample_indices, world_model_loss
+from mamba_rl.dreamer.world_model import (Batch, WorldModel, gather_time, sample_indices, unusual_reward_steps,
+                                          world_model_loss)
 
 TINY = dict(deter=32, hidden=16, stoch=4, classes=4, units=16, encoder_units=32, encoder_layers=1,
             imag_starts=8, wm_indices=8, batch_size=2, bins=31, head_layers=1)
@@ -143,6 +144,31 @@ def test_sample_indices_zero_count_returns_all_indices():
     mask = jnp.asarray(np.tril(np.ones((4, 7), np.float32))[:, ::-1].copy())
     index = np.asarray(sample_indices(jax.random.PRNGKey(0), mask, 0))
     np.testing.assert_array_equal(index, np.broadcast_to(np.arange(7), (4, 7)))
+
+
+def test_unusual_reward_steps_are_those_off_the_median():
+    reward = np.zeros((3, 8), np.float32)
+    reward[0, [2, 5]] = 0.9  # PRN: goal steps among zeros
+    reward[1] = -0.1  # Rooms: step costs, one goal
+    reward[1, 6] = 1.0
+    mask = np.ones((3, 8), np.float32)
+    mask[2, 4:] = 0.0
+    reward[2, 6] = 5.0  # a reward in the padding does not count
+    special = np.asarray(unusual_reward_steps(jnp.asarray(reward), jnp.asarray(mask)))
+    assert [np.flatnonzero(row).tolist() for row in special] == [[2, 5], [6], []]
+
+
+def test_reward_indices_take_their_share_at_unusual_steps_and_fall_back_to_uniform():
+    special = np.zeros((2, 300), bool)
+    special[0, [10, 200]] = True  # sequence 1 has none
+    mask = np.ones((2, 300), np.float32)
+    index = np.asarray(sample_indices(jax.random.PRNGKey(1), jnp.asarray(mask), 64, jnp.asarray(special), 0.25))
+    assert index.shape == (2, 64)
+    assert set(index[0, :16].tolist()) == {10, 200}  # round(0.25 * 64) = 16 at the rewarded steps
+    assert np.isin(index[0, 16:], [10, 200]).mean() < 0.2  # the rest uniform
+    assert len(set(index[1].tolist())) > 40  # no special step: all uniform
+    plain = np.asarray(sample_indices(jax.random.PRNGKey(1), jnp.asarray(mask), 64, jnp.asarray(special), 0.0))
+    assert np.isin(plain[0], [10, 200]).mean() < 0.2
 
 
 def test_gather_time():

@@ -75,6 +75,9 @@ class Config:
     batch_size: int = _f(16, "sequences per update (B)")
     chunk_length: int = _f(64, "sub-sequence length for sampling='chunks'")
     wm_indices: int = _f(64, "time indices per sequence at which the world-model loss is taken (L); 0 = all")
+    wm_reward_indices: float = _f(0.0, "fraction of the L world-model indices drawn among the steps whose reward "
+                                        "differs from the sequence's median reward (uniform among them; uniform "
+                                        "over all steps in a sequence without one); 0 = all uniform (the paper)")
     imag_starts: int = _f(512, "imagination start states per sequence (sampled with replacement); 0 = all")
     # --- world-model horizon schedule (MAMBA change 3) ---
     initial_wm_horizon: int = _f(50, "encoded prefix length H' at the start of training (sampling='full')")
@@ -272,7 +275,7 @@ def validate(config: Config) -> None:
     for name in non_negative:
         if getattr(config, name) < 0:
             raise ConfigError(f"{name} must be >= 0, got {getattr(config, name)!r}")
-    unit = ["unimix", "discount", "lambda_", "retnorm_decay", "slow_critic_fraction"]
+    unit = ["unimix", "discount", "lambda_", "retnorm_decay", "slow_critic_fraction", "wm_reward_indices"]
     for name in unit:
         if not 0.0 <= getattr(config, name) <= 1.0:
             raise ConfigError(f"{name} must be in [0, 1], got {getattr(config, name)!r}")

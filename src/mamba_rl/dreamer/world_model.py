@@ -67,14 +67,35 @@ class Batch(NamedTuple):
     mask: jax.Array  # [B, T] 1 for real steps, 0 for padding
 
 
-def sample_indices(key: jax.Array, mask: jax.Array, count: int) -> jax.Array:
-    """`count` uniform indices per sequence among its valid steps; count 0 = every step. [B, T] -> [B, count]."""
+def sample_indices(key: jax.Array, mask: jax.Array, count: int, special: jax.Array | None = None,
+                   special_fraction: float = 0.0) -> jax.Array:
+    """`count` uniform indices per sequence among its valid steps; count 0 = every step. [B, T] -> [B, count].
+
+    With `special` [B, T] bool and `special_fraction` f > 0, the first round(f * count) indices of each sequence
+    are drawn uniformly among its special steps instead (among its valid steps where it has none).
+    """
     batch, length = mask.shape
     if count == 0:
         return jnp.broadcast_to(jnp.arange(length), (batch, length))
+    uniform_key, special_key = jax.random.split(key)
     valid = jnp.maximum(jnp.sum(mask, -1), 1.0)  # [B]
-    u = jax.random.uniform(key, (batch, count))
-    return jnp.minimum((u * valid[:, None]).astype(jnp.int32), length - 1)
+    u = jax.random.uniform(uniform_key, (batch, count))
+    index = jnp.minimum((u * valid[:, None]).astype(jnp.int32), length - 1)
+    n_special = int(round(count * special_fraction))
+    if special is None or n_special == 0:
+        return index
+    special = special & (mask > 0)
+    allowed = jnp.where(jnp.any(special, -1, keepdims=True), special, mask > 0)  # [B, T]
+    logits = jnp.where(allowed, 0.0, -jnp.inf)[:, None, :]  # [B, 1, T]
+    picked = jax.random.categorical(special_key, logits, shape=(batch, n_special))  # [B, n]
+    return index.at[:, :n_special].set(picked.astype(index.dtype))
+
+
+def unusual_reward_steps(reward: jax.Array, mask: jax.Array) -> jax.Array:
+    """[B, T] -> [B, T] bool: valid steps whose reward differs from the sequence's median reward (PRN's goal
+    steps among zeros, Rooms' goals among the -0.1 step costs)."""
+    median = jnp.nanmedian(jnp.where(mask > 0, reward, jnp.nan), -1, keepdims=True)  # [B, 1]
+    return (jnp.abs(reward - median) > 1e-6) & (mask > 0)
 
 
 def gather_time(x: jax.Array, index: jax.Array) -> jax.Array:
@@ -126,7 +147,8 @@ def world_model_loss(model: WorldModel, batch: Batch, key: jax.Array, config: Co
     embed = model.encoder(batch.obs)  # [B, T, E]
     states, post_log_probs = model.rssm.observe(embed, batch.action, batch.is_first, observe_key,
                                                 unroll=config.scan_unroll)
-    index = sample_indices(index_key, batch.mask, config.wm_indices)  # [B, L]
+    special = unusual_reward_steps(batch.reward, batch.mask) if config.wm_reward_indices > 0 else None
+    index = sample_indices(index_key, batch.mask, config.wm_indices, special, config.wm_reward_indices)  # [B, L]
     take = lambda x: gather_time(x, index)  # noqa: E731
     picked = LatentState(take(states.deter), take(states.stoch))
     feat = features(picked)  # [B, L, F]
