@@ -79,6 +79,14 @@ def test_ablation_presets():
     assert no_reward.wm_horizon_steps == make_config("mamba", "PRN").wm_horizon_steps
 
 
+def test_mamba_fast_is_the_paper_agent_with_its_documented_changes_only():
+    fast, paper = make_config("mamba-fast", "PRN").to_dict(), make_config("mamba", "PRN").to_dict()
+    changed = {k: fast[k] for k in fast if fast[k] != paper[k]}
+    assert changed == {"preset": "mamba-fast", "model_lr": 1e-3, "wm_reward_indices": 0.25, "imag_horizon": 10,
+                       "imag_starts": 64, "actor_lr": 1e-4, "critic_lr": 3e-4}
+    assert paper["wm_reward_indices"] == 0.0  # the paper's uniform loss indices
+
+
 def test_every_preset_builds_and_validates():
     for name in PRESETS:
         assert make_config(name, "PRN").preset == name
@@ -171,6 +179,7 @@ def test_unknown_preset_lists_presets():
     ({"free_bits": -1.0}, "free_bits"),
     ({"model_lr": 0.0}, "model_lr"),
     ({"wm_indices": -1}, "wm_indices"),
+    ({"wm_reward_indices": 1.5}, "wm_reward_indices"),
     ({"initial_wm_horizon": 1}, "initial_wm_horizon"),
     ({"reward_in_obs": 1}, "reward_in_obs"),
     ({"deter": "big"}, "deter"),

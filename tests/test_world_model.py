@@ -12,7 +12,7 @@ import pytest
 from flax import nnx
 
 from mamba_rl.config import make_config
-from mamba_rl.dreamer.rssm import LatentState
+from mamba_rl.dreamer.rssm import LatentState, features
 from mamba_rl.dreamer.world_model import (Batch, WorldModel, gather_time, sample_indices, unusual_reward_steps,
                                           world_model_loss)
 
@@ -282,3 +282,14 @@ def test_padding_does_not_change_the_loss(model):
     valid_changed = batch._replace(obs=batch.obs.at[0, 2].add(5.0))
     assert loss_and_metrics(model, valid_changed, key=3, wm_indices=0)[0] != pytest.approx(
         loss_and_metrics(model, batch, key=3, wm_indices=0)[0], rel=1e-6)
+
+
+def test_reward_indices_put_the_prediction_losses_at_the_rewarded_step(model):
+    """wm_reward_indices=1: every loss index is the one rewarded step, so the decoder loss is that step's."""
+    batch = make_batch(seed=6)._replace(reward=jnp.zeros((B, T)).at[:, 5].set(0.9))
+    config = tiny_config(wm_reward_indices=1.0, reconstruction_window=0)
+    _, (states, metrics) = world_model_loss(model, batch, jax.random.PRNGKey(0), config)
+    per_step = model.decoder.loss(features(states), batch.obs)  # [B, T]: the same posterior sample
+    np.testing.assert_allclose(float(metrics["wm/decoder"]), float(per_step[:, 5].mean()), rtol=1e-5)
+    _, (_, uniform) = world_model_loss(model, batch, jax.random.PRNGKey(0), tiny_config(reconstruction_window=0))
+    assert abs(float(uniform["wm/decoder"]) - float(per_step[:, 5].mean())) > 1e-3
