@@ -77,9 +77,8 @@ def sample_indices(key: jax.Array, mask: jax.Array, count: int, special: jax.Arr
     batch, length = mask.shape
     if count == 0:
         return jnp.broadcast_to(jnp.arange(length), (batch, length))
-    uniform_key, special_key = jax.random.split(key)
     valid = jnp.maximum(jnp.sum(mask, -1), 1.0)  # [B]
-    u = jax.random.uniform(uniform_key, (batch, count))
+    u = jax.random.uniform(key, (batch, count))
     index = jnp.minimum((u * valid[:, None]).astype(jnp.int32), length - 1)
     n_special = int(round(count * special_fraction))
     if special is None or n_special == 0:
@@ -87,7 +86,8 @@ def sample_indices(key: jax.Array, mask: jax.Array, count: int, special: jax.Arr
     special = special & (mask > 0)
     allowed = jnp.where(jnp.any(special, -1, keepdims=True), special, mask > 0)  # [B, T]
     logits = jnp.where(allowed, 0.0, -jnp.inf)[:, None, :]  # [B, 1, T]
-    picked = jax.random.categorical(special_key, logits, shape=(batch, n_special))  # [B, n]
+    # fold_in keeps the uniform draw (and so every run without the option) on the key's own stream
+    picked = jax.random.categorical(jax.random.fold_in(key, 1), logits, shape=(batch, n_special))  # [B, n]
     return index.at[:, :n_special].set(picked.astype(index.dtype))
 
 
