@@ -21,7 +21,8 @@ With --reference-dir it then trains the reference's `models.py: WorldModel` (its
 `time_step`, ...), in the reference's interpreter, and writes its rows beside ours. Our model trains with the
 `mamba` preset on PRN and any --set overrides, which name the run (or --name).
 
-Results: OUT/data.npz (the replay and the batch order), OUT/curves.json ({name: [rows]}), one entry per run.
+Results: OUT/data.npz (the replay and the batch order, made by the first run in OUT), OUT/curves.json
+({name: [rows]}, one entry per run, updated at every read-out).
 """
 
 from __future__ import annotations
@@ -36,21 +37,16 @@ from pathlib import Path
 
 import numpy as np
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+import reference_run as rr  # beside this file; its module level is the standard library only
+
 HELD_OUT = 16  # held-out rewarded meta-episodes for the read-out
-
-
-def write_json_atomic(path: Path, data) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
 
 
 def add_curve(out: Path, name: str, rows: list[dict]) -> None:
     path = out / "curves.json"
     curves = json.loads(path.read_text()) if path.exists() else {}
     curves[name] = rows
-    write_json_atomic(path, curves)
+    rr.write_json_atomic(path, curves)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -94,6 +90,10 @@ def collect(episodes: int, seed: int) -> dict[str, np.ndarray]:
 def make_data(out: Path, train_episodes: int, updates: int, batch: int, seed: int) -> Path:
     path = out / "data.npz"
     if path.exists():
+        planned = len(np.load(path)["order"])
+        if planned < updates:
+            sys.exit(f"{path} holds a batch order for {planned} updates, fewer than --updates {updates}: use "
+                     f"--updates {planned} or less, or another --out (which collects new data)")
         return path
     data = collect(train_episodes + 200, seed)
     hits = data["reward"].max(-1) > 0
@@ -105,6 +105,20 @@ def make_data(out: Path, train_episodes: int, updates: int, batch: int, seed: in
     print(f"data: {len(train)} train meta-episodes ({hits[train].mean():.0%} with a reward, "
           f"{(data['reward'][train] > 0).mean():.2%} of steps rewarded), {len(held)} held out, -> {path}")
     return path
+
+
+def fit(out: Path, name: str, updates: int, eval_every: int, train_one, predict, real) -> None:
+    """train_one(u) does update u; predict() -> (posterior, prior) reward means [N, T] on the held-out set.
+    Each read-out row is added to OUT/curves.json as it comes, so a run stopped early keeps its rows."""
+    rows, start = [], time.time()
+    for u in range(updates + 1):
+        if u % eval_every == 0:
+            post, prior = predict()
+            rows.append({"updates": u, "seconds": round(time.time() - start, 1), **readout(post, prior, real)})
+            print(json.dumps(rows[-1]), flush=True)
+            add_curve(out, name, rows)
+        if u < updates:
+            train_one(u)
 
 
 def readout(post_reward, prior_reward, real) -> dict:
@@ -121,7 +135,7 @@ def readout(post_reward, prior_reward, real) -> dict:
 # ours
 # ---------------------------------------------------------------------------------------------------------
 
-def train_ours(data_path: Path, overrides: list[str], eval_every: int, updates: int) -> list[dict]:
+def train_ours(out: Path, name: str, data_path: Path, overrides: list[str], eval_every: int, updates: int) -> None:
     import jax
     import jax.numpy as jnp
     import optax
@@ -137,7 +151,7 @@ def train_ours(data_path: Path, overrides: list[str], eval_every: int, updates: 
     obs_dim, action_dim = data["train_obs"].shape[-1], data["train_action"].shape[-1]
     agent = DreamerAgent(config, obs_dim, action_dim, discrete=False)
     state = agent.init_state()
-    params, opt = state.world_model, state.world_model_opt
+    learner = {"params": state.world_model, "opt": state.world_model_opt, "key": jax.random.PRNGKey(config.seed)}
 
     def to_batch(prefix: str, rows) -> Batch:
         pick = lambda key: jnp.asarray(data[f"{prefix}_{key}"][rows])  # noqa: E731
@@ -163,18 +177,14 @@ def train_ours(data_path: Path, overrides: list[str], eval_every: int, updates: 
                 mean_of(model.reward_head(features(LatentState(states.deter, prior)))))
 
     held = to_batch("held", slice(None))
-    real = data["held_reward"]
-    rows, key, start = [], jax.random.PRNGKey(config.seed), time.time()
-    for u in range(updates + 1):
-        if u % eval_every == 0:
-            post, prior = (np.asarray(x) for x in predict(params, held))
-            rows.append({"updates": u, "seconds": round(time.time() - start, 1), **readout(post, prior, real)})
-            print(json.dumps(rows[-1]), flush=True)
-        if u == updates:
-            break
-        key, sub = jax.random.split(key)
-        params, opt = update(params, opt, to_batch("train", data["order"][u]), sub)
-    return rows
+
+    def train_one(u: int) -> None:
+        learner["key"], key = jax.random.split(learner["key"])
+        learner["params"], learner["opt"] = update(learner["params"], learner["opt"],
+                                                   to_batch("train", data["order"][u]), key)
+
+    fit(out, name, updates, eval_every, train_one,
+        lambda: tuple(np.asarray(x) for x in predict(learner["params"], held)), data["held_reward"])
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -189,13 +199,10 @@ def to_reference_keys(data: dict, prefix: str, rows) -> dict:
             "is_terminal": terminal, "discount": 1.0 - terminal}
 
 
-def train_reference(args, data_path: Path, eval_every: int, updates: int) -> list[dict]:
+def train_reference(args, data_path: Path, eval_every: int, updates: int) -> None:
     import warnings
 
     import torch
-
-    sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
-    import reference_run as rr
 
     warnings.filterwarnings("ignore", category=FutureWarning, message=r".*torch\.cuda\.amp.*")
     torch.set_num_threads(args.threads)
@@ -209,7 +216,6 @@ def train_reference(args, data_path: Path, eval_every: int, updates: int) -> lis
     wm = agent._wm
     data = dict(np.load(data_path))
     held = to_reference_keys(data, "held", slice(None))
-    real = data["held_reward"]
 
     def predict():
         with torch.no_grad():
@@ -222,16 +228,8 @@ def train_reference(args, data_path: Path, eval_every: int, updates: int) -> lis
             return (head(wm.dynamics.get_feat(post)).mode()[..., 0].numpy(),
                     head(wm.dynamics.get_feat(prior_mode)).mode()[..., 0].numpy())
 
-    rows, start = [], time.time()
-    for u in range(updates + 1):
-        if u % eval_every == 0:
-            post, prior = predict()
-            rows.append({"updates": u, "seconds": round(time.time() - start, 1), **readout(post, prior, real)})
-            print(json.dumps(rows[-1]), flush=True)
-        if u == updates:
-            break
-        wm._train(to_reference_keys(data, "train", data["order"][u]))
-    return rows
+    fit(out, "reference", updates, eval_every,
+        lambda u: wm._train(to_reference_keys(data, "train", data["order"][u])), predict, data["held_reward"])
 
 
 def main() -> None:
@@ -252,17 +250,13 @@ def main() -> None:
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     if args.reference_driver:
-        rows = train_reference(args, args.out / "data.npz", args.eval_every, args.updates)
-        add_curve(args.out, "reference", rows)
+        train_reference(args, args.out / "data.npz", args.eval_every, args.updates)
         return
     data_path = make_data(args.out, args.train_episodes, args.updates, args.batch, args.seed)
     if not args.skip_ours:
         name = args.name or " ".join(["ours", *args.set])
-        add_curve(args.out, name, train_ours(data_path, args.set, args.eval_every, args.updates))
+        train_ours(args.out, name, data_path, args.set, args.eval_every, args.updates)
     if args.reference_dir:
-        sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
-        import reference_run as rr
-
         python = rr.ensure_interpreter(args.python)
         subprocess.run([python, __file__, "--reference-driver", "--out", str(args.out), "--updates",
                         str(args.updates), "--eval-every", str(args.eval_every), "--threads", str(args.threads),
