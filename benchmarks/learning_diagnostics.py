@@ -43,7 +43,7 @@ def diagnose(run_dir: Path, checkpoint: str = "latest", recent: int = 300, seque
                                             jax.random.PRNGKey(0))
     feat = features(states)  # [B, T, F]
     bins = twohot_bins(agent.config.bins)
-    predicted = two_hot_mean(world_model.reward_head(feat), bins)
+    predicted = two_hot_mean(world_model.reward_logits(feat), bins)
     value = two_hot_mean(critic.mlp(feat), bins)
     real = np.asarray(stack("reward"))
     hit = real > 0

@@ -173,8 +173,8 @@ def train_ours(out: Path, name: str, data_path: Path, overrides: list[str], eval
         states, _ = model.rssm.observe(model.encoder(batch.obs), batch.action, batch.is_first,
                                        jax.random.PRNGKey(0))
         prior = jax.nn.one_hot(jnp.argmax(model.rssm.prior_log_probs(states.deter), -1), config.classes)
-        return (mean_of(model.reward_head(features(states))),
-                mean_of(model.reward_head(features(LatentState(states.deter, prior)))))
+        return (mean_of(model.reward_logits(features(states))),
+                mean_of(model.reward_logits(features(LatentState(states.deter, prior)))))
 
     held = to_batch("held", slice(None))
 

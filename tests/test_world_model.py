@@ -293,3 +293,22 @@ def test_reward_indices_put_the_prediction_losses_at_the_rewarded_step(model):
     np.testing.assert_allclose(float(metrics["wm/decoder"]), float(per_step[:, 5].mean()), rtol=1e-5)
     _, (_, uniform) = world_model_loss(model, batch, jax.random.PRNGKey(0), tiny_config(reconstruction_window=0))
     assert abs(float(uniform["wm/decoder"]) - float(per_step[:, 5].mean())) > 1e-3
+
+
+def test_reward_head_on_deter_ignores_the_stochastic_part():
+    """reward_head_input='deter': the reward is predicted from what the prior knows, never from the posterior's
+    stoch (which, with the reward in the observation, holds the reward itself)."""
+    feat_dim = 4 * 4 + 32
+    feat = jax.random.normal(jax.random.PRNGKey(0), (3, feat_dim))
+    other_stoch = feat.at[:, :16].set(jax.random.normal(jax.random.PRNGKey(1), (3, 16)))
+    other_deter = feat.at[:, 16:].set(jax.random.normal(jax.random.PRNGKey(2), (3, 32)))
+    for source, stoch_matters in (("deter", False), ("features", True)):
+        wm = WorldModel(OBS_DIM, ACTION_DIM, tiny_config(reward_head_input=source), rngs=nnx.Rngs(0))
+        out = wm.reward_head.out  # zero-initialised: give it weights so that the logits depend on the input
+        out.kernel.value = jax.random.normal(jax.random.PRNGKey(3), out.kernel.value.shape)
+        base = wm.reward_logits(feat)
+        assert not np.allclose(wm.reward_logits(other_deter), base)
+        assert np.allclose(wm.reward_logits(other_stoch), base) != stoch_matters, source
+        _, (_, metrics) = world_model_loss(wm, make_batch(seed=7), jax.random.PRNGKey(0),
+                                           tiny_config(reward_head_input=source))
+        assert np.isfinite(float(metrics["wm/reward"]))

@@ -60,6 +60,10 @@ class Config:
     kl_steps: str = _f("all", "where the KL terms are taken: 'all' steps of the sequence (the reference) or only "
                               "the L world-model indices ('indices', the earlier behaviour)",
                        choices=("all", "indices"))
+    reward_head_input: str = _f("features", "what the reward head reads: 'features' ([stoch, deter], the paper) "
+                                            "or 'deter' (the deterministic state only, which has not seen the "
+                                            "step's observation, so the reward cannot be copied from it)",
+                                choices=("features", "deter"))
     units: int = _f(128, "units of the reward, continue, actor and critic MLPs")
     head_layers: int = _f(2, "layers of the reward, continue, actor and critic MLPs")
     bins: int = _f(255, "two-hot bins of the reward and value heads")

@@ -127,7 +127,7 @@ def imagine(world_model: WorldModel, actor: Actor, start: LatentState, start_con
         log_probs.append(log_prob)
     feat = jnp.stack(feats + [features(state)], 0)  # [H+1, N, F]
     entropy, log_prob = jnp.stack(entropies, 0), jnp.stack(log_probs, 0)  # [H, N]
-    reward = twohot_mean(world_model.reward_head(feat[1:]), bins)  # [H, N]
+    reward = twohot_mean(world_model.reward_logits(feat[1:]), bins)  # [H, N]
     cont = jax.nn.sigmoid(world_model.cont_head(feat[1:])[..., 0])  # [H, N]
     disc = discount * cont
     # weight_t = prod_{j <= t} c_j * gamma^t (as the reference: cumprod(gamma * c) / gamma), with c_0 the start

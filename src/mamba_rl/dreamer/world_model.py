@@ -41,21 +41,28 @@ class WorldModel(nnx.Module):
         self.rssm = RSSM(self.encoder.embed_dim, action_dim, deter=c.deter, hidden=c.hidden, stoch=c.stoch,
                          classes=c.classes, unimix=c.unimix, **kw)
 
-        def heads(in_dim: int):
+        def heads(in_dim: int, reward_dim: int):
             if image_shape is None:
                 decoder = VectorDecoder(in_dim, obs_dim, c.encoder_layers, c.encoder_units, **kw)
             else:
                 decoder = ImageVectorDecoder(in_dim, image_shape, obs_dim, c.cnn_depth, c.encoder_layers,
                                              c.encoder_units, **kw)
-            reward = MLP(in_dim, c.head_layers, c.units, c.bins, outscale=0.0, **kw)
+            reward = MLP(reward_dim, c.head_layers, c.units, c.bins, outscale=0.0, **kw)
             cont = MLP(in_dim, c.head_layers, c.units, 1, **kw)
             return decoder, reward, cont
 
-        self.decoder, self.reward_head, self.cont_head = heads(feat_dim)
+        # With reward_in_obs the posterior's stoch holds the step's reward, and a head on [stoch, deter] learns to
+        # copy it; 'deter' makes the head predict it from what the prior knows, as it must in imagination.
+        self.reward_from_deter = c.deter if c.reward_head_input == "deter" else 0
+        self.decoder, self.reward_head, self.cont_head = heads(feat_dim, self.reward_from_deter or feat_dim)
         self.window = c.reconstruction_window
         if self.window:
-            self.multi_decoder, self.multi_reward_head, self.multi_cont_head = heads(feat_dim
-                                                                                     + self.encoder.embed_dim)
+            pair_dim = feat_dim + self.encoder.embed_dim
+            self.multi_decoder, self.multi_reward_head, self.multi_cont_head = heads(pair_dim, pair_dim)
+
+    def reward_logits(self, feat: jax.Array) -> jax.Array:
+        """Features [..., S*C + D] -> two-hot reward logits [..., bins] (from the deter part if so configured)."""
+        return self.reward_head(feat[..., -self.reward_from_deter:] if self.reward_from_deter else feat)
 
 
 class Batch(NamedTuple):
@@ -128,11 +135,11 @@ def window_pairs(index: jax.Array, length: int, window: int, pairing: str):
             valid)
 
 
-def _head_losses(decoder, reward_head, cont_head, feat: jax.Array, obs, reward: jax.Array, is_terminal: jax.Array,
+def _head_losses(decoder, reward_logits, cont_head, feat: jax.Array, obs, reward: jax.Array, is_terminal: jax.Array,
                  bins: jax.Array) -> dict[str, jax.Array]:
     """Per-entry losses of one set of heads on inputs feat [B, N, F'] and targets [B, N, ...] -> {name: [B, N]}."""
     cont_target = 1.0 - is_terminal.astype(jnp.float32)
-    return {"decoder": decoder.loss(feat, obs), "reward": twohot_loss(reward_head(feat), reward, bins),
+    return {"decoder": decoder.loss(feat, obs), "reward": twohot_loss(reward_logits(feat), reward, bins),
             "cont": _bernoulli_loss(cont_head(feat)[..., 0], cont_target)}
 
 
@@ -156,7 +163,7 @@ def world_model_loss(model: WorldModel, batch: Batch, key: jax.Array, config: Co
     bins = twohot_bins(config.bins)
     mean = lambda x, w: jnp.sum(x * w) / jnp.maximum(jnp.sum(w), 1.0)  # noqa: E731
 
-    losses = _head_losses(model.decoder, model.reward_head, model.cont_head, feat,
+    losses = _head_losses(model.decoder, model.reward_logits, model.cont_head, feat,
                           jax.tree_util.tree_map(take, batch.obs), take(batch.reward), take(batch.is_terminal), bins)
     metrics = {f"wm/{name}": mean(value, weight) for name, value in losses.items()}
 
