@@ -82,9 +82,11 @@ def test_ablation_presets():
 def test_mamba_fast_is_the_paper_agent_with_its_documented_changes_only():
     fast, paper = make_config("mamba-fast", "PRN").to_dict(), make_config("mamba", "PRN").to_dict()
     changed = {k: fast[k] for k in fast if fast[k] != paper[k]}
-    assert changed == {"preset": "mamba-fast", "model_lr": 1e-3, "wm_reward_indices": 0.25, "imag_horizon": 10,
-                       "imag_starts": 64, "actor_lr": 1e-4, "critic_lr": 3e-4}
+    assert changed == {"preset": "mamba-fast", "model_lr": 1e-3, "wm_reward_indices": 0.25,
+                       "reward_head_input": "deter", "imag_horizon": 10, "imag_starts": 64, "actor_lr": 1e-4,
+                       "critic_lr": 3e-4}
     assert paper["wm_reward_indices"] == 0.0  # the paper's uniform loss indices
+    assert paper["reward_head_input"] == "features"  # the paper's reward head on [stoch, deter]
 
 
 def test_every_preset_builds_and_validates():

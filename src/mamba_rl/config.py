@@ -164,11 +164,12 @@ PRESETS: dict[str, dict[str, Any]] = {
     # Not the paper: MAMBA tuned for few updates (~1 per 300 env steps on PRN). A 10x world-model learning rate
     # and a quarter of the loss indices at unusual-reward steps let the reward head fit PRN's rare goal rewards
     # in ~350 updates instead of thousands (benchmarks/README.md, "World-model fit on a fixed replay"); the
-    # paper's own Dreamer-Tune table's imagination horizon of 10, from 64 starts per sequence (DreamerV3's
-    # B x 64) so that an update costs about what the reference's 512 starts x 1 transition cost; faster actor
-    # and critic. Not yet shown to learn PRN (its policy drifts off the map, benchmarks/README.md).
-    "mamba-fast": dict(sampling="full", model_lr=1e-3, wm_reward_indices=0.25, imag_horizon=10, imag_starts=64,
-                       actor_lr=1e-4, critic_lr=3e-4),
+    # reward head reads the deterministic state only, so that it predicts the reward as imagination needs it
+    # instead of copying it from the observation ("What the prior imagines"); the paper's own Dreamer-Tune
+    # table's imagination horizon of 10, from 64 starts per sequence (DreamerV3's B x 64) so that an update
+    # costs about what the reference's 512 starts x 1 transition cost; faster actor and critic.
+    "mamba-fast": dict(sampling="full", model_lr=1e-3, wm_reward_indices=0.25, reward_head_input="deter",
+                       imag_horizon=10, imag_starts=64, actor_lr=1e-4, critic_lr=3e-4),
 }
 
 
