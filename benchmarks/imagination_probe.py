@@ -21,7 +21,6 @@ position runs away from the goal while the model imagines reward is exploiting t
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import jax
@@ -30,16 +29,17 @@ import numpy as np
 
 from mamba_rl.dreamer.dists import symexp, twohot_bins, twohot_mean
 from mamba_rl.dreamer.rssm import LatentState, features
-from mamba_rl.envs.point_robot import STEP_SCALE
+from mamba_rl.config import canonical_env_key
+from mamba_rl.envs.point_robot import STEP_SCALE, PointRobotNavigation
 from mamba_rl.evaluate import load_policy
 
-GOAL_RADIUS = 0.2
+from learning_diagnostics import emit  # benchmarks/, beside this file
 
 
-def true_reward(position: np.ndarray, goal: np.ndarray) -> np.ndarray:
+def true_reward(position: np.ndarray, goal: np.ndarray, goal_radius: float) -> np.ndarray:
     """position [..., 2], goal [..., 2] -> PRN reward [...]."""
     distance = np.linalg.norm(position - goal, axis=-1)
-    return np.where(distance <= GOAL_RADIUS, 1.0 - distance, 0.0)
+    return np.where(distance <= goal_radius, 1.0 - distance, 0.0)
 
 
 def probe(run_dir: Path, checkpoint: str = "latest", recent: int = 600, sequences: int = 32, horizon: int = 15,
@@ -49,7 +49,10 @@ def probe(run_dir: Path, checkpoint: str = "latest", recent: int = 600, sequence
     config = agent.config
     world_model, actor, critic = (agent.world_model(state.world_model), agent.actor(state.actor),
                                   agent.critic(state.critic))
-    length = config.env_kwargs.get("sub_episode_length", 100) if config.env_kwargs else 100
+    if canonical_env_key(config.env_id) != "PRN":
+        raise SystemExit(f"the probe knows PRN's dynamics only; {run_dir} trained on {config.env_id}")
+    env = PointRobotNavigation(**config.env_kwargs)
+    length = env.sub_episode_length
     files = sorted((run_dir / "replay").glob("*.npz"))[-recent:]
     episodes = [dict(np.load(path)) for path in files]
     found = [e for e in episodes if e["reward"][: length + 1].max() > 0][:sequences]
@@ -86,7 +89,7 @@ def probe(run_dir: Path, checkpoint: str = "latest", recent: int = 600, sequence
             position = position + STEP_SCALE * np.clip(action, -1.0, 1.0)
             feat = features(latent)
             imagined.append(np.asarray(twohot_mean(world_model.reward_logits(feat), bins)))
-            real.append(true_reward(position, goal))
+            real.append(true_reward(position, goal, env.goal_radius))
             decoded.append(np.asarray(symexp(world_model.decoder(feat))))
             values.append(np.asarray(twohot_mean(critic(feat), bins)))
         imagined, real, decoded = np.stack(imagined, 1), np.stack(real, 1), np.stack(decoded, 1)  # [B, H(, D)]
@@ -130,11 +133,7 @@ def main() -> None:
     parser.add_argument("--sequences", type=int, default=32)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
-    report = probe(args.run_dir, args.checkpoint, sequences=args.sequences, horizon=args.horizon)
-    print(json.dumps(report, indent=2))
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(report, indent=2))
+    emit(probe(args.run_dir, args.checkpoint, sequences=args.sequences, horizon=args.horizon), args.out)
 
 
 if __name__ == "__main__":

@@ -74,11 +74,15 @@ def main() -> None:
     parser.add_argument("--checkpoint", default="latest", choices=("latest", "best"))
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
-    report = diagnose(args.run_dir, args.checkpoint)
+    emit(diagnose(args.run_dir, args.checkpoint), args.out)
+
+
+def emit(report: dict, out: Path | None) -> None:
+    """Print the report and, with an output path, write it there as JSON."""
     print(json.dumps(report, indent=2))
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(report, indent=2))
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(report, indent=2))
 
 
 if __name__ == "__main__":
