@@ -27,19 +27,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mamba_rl.config import canonical_env_key
 from mamba_rl.dreamer.dists import symexp, twohot_bins, twohot_mean
 from mamba_rl.dreamer.rssm import LatentState, features
-from mamba_rl.config import canonical_env_key
-from mamba_rl.envs.point_robot import STEP_SCALE, PointRobotNavigation
+from mamba_rl.envs.point_robot import STEP_SCALE, PointRobotNavigation, PointRobotTask
 from mamba_rl.evaluate import load_policy
 
 from learning_diagnostics import emit  # benchmarks/, beside this file
-
-
-def true_reward(position: np.ndarray, goal: np.ndarray, goal_radius: float) -> np.ndarray:
-    """position [..., 2], goal [..., 2] -> PRN reward [...]."""
-    distance = np.linalg.norm(position - goal, axis=-1)
-    return np.where(distance <= goal_radius, 1.0 - distance, 0.0)
 
 
 def probe(run_dir: Path, checkpoint: str = "latest", recent: int = 600, sequences: int = 32, horizon: int = 15,
@@ -64,12 +58,14 @@ def probe(run_dir: Path, checkpoint: str = "latest", recent: int = 600, sequence
         mean = np.average(e["obs"][: length + 1][hit, :2], axis=0, weights=e["reward"][: length + 1][hit])
         goals.append(mean / max(np.linalg.norm(mean), 1e-6))
     goal = np.stack(goals)  # [B, 2]
-    stack = lambda key: jnp.asarray(np.stack([e[key] for e in found]))  # noqa: E731  [B, T, ...]
-    states, _ = world_model.rssm.observe(world_model.encoder(stack("obs")), stack("action"), stack("is_first"),
-                                         jax.random.PRNGKey(seed))
+    true_reward = jax.vmap(env.reward)  # positions [B, 2], PointRobotTask(goals [B, 2]) -> [B]
+    obs, action, reward, is_first = (np.stack([e[key] for e in found])  # [B, T, ...]
+                                     for key in ("obs", "action", "reward", "is_first"))
+    states, _ = world_model.rssm.observe(world_model.encoder(jnp.asarray(obs)), jnp.asarray(action),
+                                         jnp.asarray(is_first), jax.random.PRNGKey(seed))
     start_index = length  # obs[length] is the first observation of sub-episode 2 (the origin)
     start = LatentState(states.deter[:, start_index], states.stoch[:, start_index])
-    start_position = np.asarray(stack("obs")[:, start_index, :2])
+    start_position = obs[:, start_index, :2]
     bins = twohot_bins(config.bins)
     reward_entry = -2 if config.time_in_obs else -1
 
@@ -89,7 +85,7 @@ def probe(run_dir: Path, checkpoint: str = "latest", recent: int = 600, sequence
             position = position + STEP_SCALE * np.clip(action, -1.0, 1.0)
             feat = features(latent)
             imagined.append(np.asarray(twohot_mean(world_model.reward_logits(feat), bins)))
-            real.append(true_reward(position, goal, env.goal_radius))
+            real.append(np.asarray(true_reward(jnp.asarray(position, jnp.float32), PointRobotTask(jnp.asarray(goal)))))
             decoded.append(np.asarray(symexp(world_model.decoder(feat))))
             values.append(np.asarray(twohot_mean(critic(feat), bins)))
         imagined, real, decoded = np.stack(imagined, 1), np.stack(real, 1), np.stack(decoded, 1)  # [B, H(, D)]
@@ -106,7 +102,6 @@ def probe(run_dir: Path, checkpoint: str = "latest", recent: int = 600, sequence
 
     def open_loop(lead: int) -> dict:
         """The prior fed the replayed actions for `lead` steps up to each rewarded step of sub-episodes 2 and 3."""
-        reward, action = np.asarray(stack("reward")), stack("action")  # [B, T], [B, T, A]
         rows, cols = np.nonzero(reward[:, length + lead:] > 0)
         cols = cols + length + lead  # the rewarded steps
         if rows.size == 0:
@@ -115,7 +110,7 @@ def probe(run_dir: Path, checkpoint: str = "latest", recent: int = 600, sequence
         key = jax.random.PRNGKey(seed + 2)
         for offset in range(lead - 1, -1, -1):  # action[t] led to obs[t]
             key, dyn_key = jax.random.split(key)
-            latent = world_model.rssm.img_step(latent, action[rows, cols - offset], dyn_key)
+            latent = world_model.rssm.img_step(latent, jnp.asarray(action[rows, cols - offset]), dyn_key)
         imagined = np.asarray(twohot_mean(world_model.reward_logits(features(latent)), bins))
         return {"hits": int(rows.size), "real_reward": float(reward[rows, cols].mean()),
                 "imagined_reward": float(imagined.mean()), "imagined_over_half": float((imagined > 0.5).mean())}
