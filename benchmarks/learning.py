@@ -5,12 +5,14 @@
 Runs (or resumes, if OUT/run exists) `mamba-rl train` with the `mamba` preset (or --preset) on PRN,
 evaluating on 100 fixed held-out tasks every `--eval-every` steps. Then writes OUT/curve.json and OUT/curve.png
 with the curve, the scripted reference policy's return and a task-ignoring policy's return beside it.
-`--plot-only` redraws from an existing run (e.g. while it is still training).
+`--plot-only` redraws from an existing run (e.g. while it is still training). `--seeds 1,2` trains those seeds
+side by side in one process (`mamba-rl train --seeds`) into OUT/seed_N/run, with OUT/seed_N/curve.json.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
@@ -22,6 +24,7 @@ from mamba_rl.config import make_config, parse_overrides
 from mamba_rl.envs.point_robot import prn_reference_policy, prn_reference_policy_init
 from mamba_rl.evaluate import HELD_OUT_SEED, make_env, run_meta_episodes
 from mamba_rl.logger import read_metrics
+from mamba_rl.multi_seed import MultiSeedTrainer
 from mamba_rl.train import train
 
 
@@ -50,8 +53,9 @@ def scripted_returns(config, episodes: int = 100) -> dict[str, float]:
     return {"reference_policy": float(ref.returns.mean()), "task_ignoring_policy": float(ignoring.returns.mean())}
 
 
-def write_curve(out: Path, config) -> dict:
-    rows = [r for r in read_metrics(out / "run" / "metrics.jsonl") if "eval/return_mean" in r]
+def write_curve(out: Path, config, run_dir: Path | None = None) -> dict:
+    """OUT/curve.json and OUT/curve.png from the evaluations in run_dir (default OUT/run)."""
+    rows = [r for r in read_metrics((run_dir or out / "run") / "metrics.jsonl") if "eval/return_mean" in r]
     curve = {"env_steps": [r["step"] for r in rows], "wall_time_s": [r.get("wall_time") for r in rows],
              "updates": [r.get("train/updates") for r in rows],
              "return_mean": [r["eval/return_mean"] for r in rows], "return_std": [r["eval/return_std"] for r in rows],
@@ -94,6 +98,9 @@ def main() -> None:
     parser.add_argument("--out", default="results/learning_prn")
     parser.add_argument("--eval-every", type=int, default=50_000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", default=None,
+                        help="comma-separated seeds trained side by side in one process (OUT/seed_N/run, "
+                             "OUT/seed_N/curve.json) instead of --seed")
     parser.add_argument("--preset", default="mamba", help="config preset (e.g. mamba-fast)")
     parser.add_argument("--set", action="append", default=[], help="config override key=value")
     parser.add_argument("--plot-only", action="store_true")
@@ -103,6 +110,21 @@ def main() -> None:
     overrides = {"steps": int(args.steps), "seed": args.seed, "eval_every": args.eval_every,
                  "checkpoint_every": 10_000, **parse_overrides(args.set)}
     config = make_config(args.preset, "PRN", overrides)
+    if args.seeds is not None:
+        seeds = [int(s) for s in args.seeds.split(",")]
+        run_dirs = [out / f"seed_{seed}" / "run" for seed in seeds]
+        if not args.plot_only:
+            resume = all((d / "config.json").exists() for d in run_dirs)
+            configs = [None] * len(seeds) if resume else [dataclasses.replace(config, seed=s) for s in seeds]
+            trainer = MultiSeedTrainer(configs, run_dirs, resume=resume, progress=not args.no_progress)
+            try:
+                trainer.train()
+            finally:
+                trainer.close()
+        for seed, run_dir in zip(seeds, run_dirs):
+            curve = write_curve(run_dir.parent, dataclasses.replace(config, seed=seed), run_dir)
+            print(seed, json.dumps({k: v for k, v in curve.items() if k != "sub_returns"}))
+        return
     if not args.plot_only:
         resume = (out / "run" / "config.json").exists()
         train(config, out / "run", resume=resume, progress=not args.no_progress)

@@ -65,6 +65,54 @@ def measure_update(config, repeats: int) -> dict[str, Any]:
             "imag_horizon": config.imag_horizon}
 
 
+def measure_seed_scaling(config, seed_counts: list[int], repeats: int) -> dict[str, Any]:
+    """Seconds per update of S seeds trained as one batched update (`train_step_seeds`) for each S, against one
+    seed's plain `train_step` (S = 1); the counts take turns update by update, so that machine load hits them
+    alike. `per_seed_speedup` is per-seed throughput against the first count."""
+    env = make_env(config, 1, 0)
+    agent = DreamerAgent(config, env.obs_dim, env.action_dim, env.discrete)
+    length = env.meta_episode_length + 1
+    rng = np.random.default_rng(0)
+    batches = [_random_batch(env, config.batch_size, length, rng) for _ in range(max(seed_counts))]
+    keys = iter(jax.random.split(jax.random.PRNGKey(0), (repeats + 1) * max(seed_counts) * len(seed_counts)))
+    stack = lambda trees: jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)  # noqa: E731
+    states, updates, compile_s = {}, {}, {}
+    for count in seed_counts:
+        if count == 1:
+            states[1] = agent.init_state()
+
+            def one(count=1):
+                states[count], metrics = agent.train_step(states[count], batches[0], next(keys))
+                return metrics
+        else:
+            states[count] = stack([agent.init_state() for _ in range(count)])
+            batch = stack(batches[:count])
+            active = jnp.ones(count, bool)
+
+            def one(count=count, batch=batch, active=active):
+                step_keys = jnp.stack([next(keys) for _ in range(count)])
+                states[count], metrics = agent.train_step_seeds(states[count], batch, step_keys, active)
+                return metrics
+        updates[count] = one
+        start = time.perf_counter()
+        jax.block_until_ready(one())
+        compile_s[count] = time.perf_counter() - start
+    times: dict[int, list[float]] = {count: [] for count in seed_counts}
+    for _ in range(repeats):
+        for count in seed_counts:
+            start = time.perf_counter()
+            jax.block_until_ready(updates[count]())
+            times[count].append(time.perf_counter() - start)
+    base = float(np.median(times[seed_counts[0]])) / seed_counts[0]
+    rows = []
+    for count in seed_counts:
+        median = float(np.median(times[count]))
+        rows.append({"seeds": count, "update_s_median": median, "update_s_all": times[count],
+                     "compile_s": compile_s[count], "per_seed_s": median / count,
+                     "per_seed_speedup": base / (median / count)})
+    return {"rows": rows, "repeats": repeats, "batch_size": config.batch_size, "sequence_length": length}
+
+
 def measure_collection(config, repeats: int, steps: int = 300) -> dict[str, Any]:
     """Env steps/s of the acting loop with config.num_envs envs: one jitted policy call + one env step."""
     env = make_env(config, config.num_envs, 0)
@@ -100,8 +148,10 @@ def measure_collection(config, repeats: int, steps: int = 300) -> dict[str, Any]
             "act_latency_ms_median": 1e3 * float(np.median(latencies))}
 
 
-def run_throughput(output: Path, repeats: int = 10, overrides: dict | None = None, env_id: str = "PRN") -> dict:
-    config = make_config("mamba", env_id, overrides or {})
+def run_throughput(output: Path, repeats: int = 10, overrides: dict | None = None, env_id: str = "PRN",
+                   preset: str = "mamba", seed_counts: list[int] | None = None) -> dict:
+    """seed_counts: also time S seeds as one batched update for each S (e.g. [1, 4])."""
+    config = make_config(preset, env_id, overrides or {})
     output.mkdir(parents=True, exist_ok=True)
     print(f"measuring one training update on {env_id} (B={config.batch_size}, L={config.wm_indices}, "
           f"{config.imag_starts} imagination starts, horizon {config.imag_horizon}) ...")
@@ -110,9 +160,16 @@ def run_throughput(output: Path, repeats: int = 10, overrides: dict | None = Non
     collection = measure_collection(config, max(3, repeats // 3))
     print(f"  collection: {collection['collect_env_steps_per_s_median']:,.0f} env steps/s with "
           f"{collection['num_envs']} envs; act latency {collection['act_latency_ms_median']:.2f} ms")
-    result = {"env_id": env_id, "overrides": overrides or {}, "update": update, "collection": collection,
+    result = {"env_id": env_id, "preset": preset, "overrides": overrides or {}, "update": update,
+              "collection": collection,
               "machine": {"platform": platform.platform(), "processor": platform.processor(),
                           "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]}}
+    if seed_counts:
+        print(f"timing {', '.join(map(str, seed_counts))} seeds as one batched update ...")
+        result["seeds"] = measure_seed_scaling(config, seed_counts, repeats)
+        for row in result["seeds"]["rows"]:
+            print(f"  {row['seeds']} seed(s): {row['update_s_median']:.3f} s per update, {row['per_seed_s']:.3f} s "
+                  f"per seed ({row['per_seed_speedup']:.2f}x per-seed throughput)")
     (output / "throughput.json").write_text(json.dumps(result, indent=2))
     _plot(result, output / "throughput.png")
     print(f"written to {output}/throughput.json and throughput.png")

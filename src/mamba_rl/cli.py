@@ -13,11 +13,13 @@ EPILOG_TRAIN = """examples:
   mamba-rl train --env PRN --preset mamba --steps 100000 --logdir runs/prn
   mamba-rl train --env PRN --preset dreamer-tune --set batch_size=8 --set env_kwargs.goal_radius=0.5
   mamba-rl train --logdir runs/prn --resume --steps 200000     # continue a stopped run
+  mamba-rl train --env PRN --seeds 0,1,2,3 --logdir runs/prn4   # 4 seeds in one process: runs/prn4/seed_N
   mamba-rl train --help-config                                 # every config field with its meaning
 """
 
 
 def _train(args: argparse.Namespace) -> int:
+    from mamba_rl.multi_seed import seed_run_dirs, train_seeds
     from mamba_rl.train import TrainingDiverged, train
 
     if args.help_config:
@@ -25,25 +27,41 @@ def _train(args: argparse.Namespace) -> int:
         return 0
     if args.logdir is None:
         raise SystemExit("mamba-rl train: --logdir DIR is required (where the run is written)")
+    if args.seeds is not None and args.seed is not None:
+        raise SystemExit("mamba-rl train: give --seed N (one run in LOGDIR) or --seeds A,B,... (LOGDIR/seed_N), "
+                         "not both")
     overrides = parse_overrides(args.set or [])
     for name in ("steps", "seed"):
         if getattr(args, name) is not None:
             overrides[name] = getattr(args, name)
+    run_dirs = [Path(args.logdir)] if args.seeds is None else seed_run_dirs(args.logdir, args.seeds)
     if args.resume:
-        if not (Path(args.logdir) / "config.json").exists():
-            raise SystemExit(f"mamba-rl train --resume: {args.logdir} holds no run to resume (no config.json)")
+        for run_dir in run_dirs:
+            if not (run_dir / "config.json").exists():
+                raise SystemExit(f"mamba-rl train --resume: {run_dir} holds no run to resume (no config.json)")
         if set(overrides) - {"steps"}:
             raise SystemExit("mamba-rl train --resume keeps the run's saved config; only --steps may change")
         config = None if args.steps is None else args.steps  # the saved config, with an optional new budget
     else:
         config = make_config(args.preset, args.env, overrides)
     try:
-        summary = train(config, args.logdir, resume=args.resume, progress=not args.no_progress)
+        if args.seeds is None:
+            summaries = [train(config, args.logdir, resume=args.resume, progress=not args.no_progress)]
+        else:
+            summaries = train_seeds(config, args.seeds, args.logdir, resume=args.resume,
+                                    progress=not args.no_progress)
     except TrainingDiverged as error:
         print(f"error: {error}", file=sys.stderr)
         return 3
-    _print_summary(summary, f"final evaluation ({summary['episodes']} held-out tasks)")
-    print(f"run written to {args.logdir}")
+    for i, summary in enumerate(summaries):
+        which = "" if args.seeds is None else f", seed {args.seeds[i]}"
+        _print_summary(summary, f"final evaluation{which} ({summary['episodes']} held-out tasks)")
+    if len(summaries) > 1:
+        returns = [s["return_mean"] for s in summaries]
+        print(f"mean over {len(returns)} seeds: {sum(returns) / len(returns):.2f} (seeds {min(returns):.2f} .. "
+              f"{max(returns):.2f})")
+    print(f"run written to {args.logdir}" if args.seeds is None else
+          f"runs written to {', '.join(str(d) for d in run_dirs)}")
     return 0
 
 
@@ -131,7 +149,8 @@ def _show_meta_episode(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     from mamba_rl.bench import run_throughput
 
-    run_throughput(Path(args.output), repeats=args.repeats, overrides=parse_overrides(args.set or []))
+    run_throughput(Path(args.output), repeats=args.repeats, overrides=parse_overrides(args.set or []),
+                   preset=args.preset, seed_counts=args.seeds)
     return 0
 
 
@@ -148,6 +167,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--preset", default="mamba", help=f"one of: {', '.join(PRESETS)} (default mamba)")
     t.add_argument("--steps", type=_int, default=None, help="real environment steps (default 100000)")
     t.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
+    t.add_argument("--seeds", type=_seed_list, default=None, metavar="A,B,...",
+                   help="train these seeds side by side in one process (one batched update), each an ordinary "
+                        "run in LOGDIR/seed_N; with --resume, continues them")
     t.add_argument("--logdir", default=None, help="run directory to write (required)")
     t.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a config field, repeatable (see --help-config); env_kwargs.NAME=VALUE "
@@ -188,6 +210,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--output", default="results/throughput", help="output directory (results/throughput)")
     b.add_argument("--repeats", type=int, default=10, help="timed repeats per measurement (10)")
     b.add_argument("--set", action="append", metavar="KEY=VALUE", help="config override, repeatable")
+    b.add_argument("--preset", default="mamba", help="config preset (default mamba)")
+    b.add_argument("--seeds", type=_seed_list, default=None, metavar="S1,S2,...",
+                   help="also time S seeds trained as one batched update for each count S (e.g. 1,4); the "
+                        "per-seed speed-up is against the first count")
     b.set_defaults(func=_bench)
     return parser
 
@@ -197,6 +223,17 @@ def _int(text: str) -> int:
         return int(float(text)) if "e" in text.lower() else int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected an integer (e.g. 100000 or 1e5), got {text!r}") from None
+
+
+def _seed_list(text: str) -> list[int]:
+    try:
+        seeds = [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integer seeds (e.g. 0,1,2,3), got {text!r}") \
+            from None
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"expected distinct seeds (e.g. 0,1,2,3), got {text!r}")
+    return seeds
 
 
 def main(argv: list[str] | None = None) -> int:

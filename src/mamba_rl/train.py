@@ -150,32 +150,21 @@ class Trainer:
         self.key, key = jax.random.split(self.key)
         return key
 
+    def batch_length(self) -> int:
+        """Time steps of the next training batch (the world-model horizon, or the chunk length)."""
+        c = self.config
+        return wm_horizon(c, self.env_steps, self.full_length) if c.sampling == "full" else c.chunk_length
+
     def _sample_batch(self) -> Batch:
         c = self.config
         if c.sampling == "full":
-            length = wm_horizon(c, self.env_steps, self.full_length)
-            data = self.replay.sample_full(self.rng, c.batch_size, length)
+            data = self.replay.sample_full(self.rng, c.batch_size, self.batch_length())
         else:
-            data = self.replay.sample_chunks(self.rng, c.batch_size, c.chunk_length)
+            data = self.replay.sample_chunks(self.rng, c.batch_size, self.batch_length())
         obs = jax.tree_util.tree_map(jnp.asarray, from_replay_fields(data))
         return Batch(obs=obs, action=jnp.asarray(data["action"]),
                      reward=jnp.asarray(data["reward"]), is_first=jnp.asarray(data["is_first"]),
                      is_terminal=jnp.asarray(data["is_terminal"]), mask=jnp.asarray(data["mask"]))
-
-    def _update(self, metric_sums: dict[str, list[float]]) -> None:
-        batch = self._sample_batch()
-        self.state, metrics = self.agent.train_step(self.state, batch, self._next_key())
-        metrics = jax.device_get(metrics)
-        bad = [k for k, v in metrics.items() if not np.isfinite(v)]
-        if bad:
-            latest = self.checkpointer.latest_step("latest")
-            where = (f"the last good checkpoint is {self.run_dir / 'checkpoints' / 'latest'} (env step {latest})"
-                     if latest is not None else "no checkpoint had been saved yet")
-            raise TrainingDiverged(f"non-finite loss at update {self.updates + 1} ({', '.join(bad)}); stopping. "
-                                   f"{where}; try a lower learning rate (model_lr / actor_lr / critic_lr)")
-        self.updates += 1
-        for k, v in metrics.items():
-            metric_sums[k].append(float(v))
 
     def wall_time(self) -> float:
         """Seconds of training so far, summed over resumed sessions."""
@@ -209,81 +198,127 @@ class Trainer:
         self.save("latest")
         return summary
 
-    # ----- the loop -----
+    # ----- the loop, in pieces that `MultiSeedTrainer` drives for several seeds at once -----
     def train(self) -> dict[str, Any]:
         """Train until config.steps real env steps; returns the final evaluation summary."""
-        c, env = self.config, self.env
-        builder = _EpisodeBuilder(env.num_envs)
-        obs = env.reset()
-        for i in range(env.num_envs):
-            builder.start(i, take(obs, i), env.action_dim)
-        is_first = np.ones(env.num_envs, bool)
-        carry = self.agent.init_carry(env.num_envs)
-        metric_sums: dict[str, list[float]] = defaultdict(list)
-        prefilled = self.replay.num_episodes >= c.prefill_episodes
-        next_eval = (self.env_steps // c.eval_every + 1) * c.eval_every
-        next_ckpt = (self.env_steps // c.checkpoint_every + 1) * c.checkpoint_every
-        next_log = (self.env_steps // c.log_every + 1) * c.log_every
-        start_time, start_steps = time.time(), self.env_steps
+        self.start_collection()
         display = _Display(self, enabled=self.progress)
         with display:
-            while self.env_steps < c.steps:
-                if prefilled:
-                    actions, carry = self.agent.act(self.state.world_model, self.state.actor, carry,
-                                                    jax.tree_util.tree_map(jnp.asarray, obs), jnp.asarray(is_first),
-                                                    self._next_key())
-                    actions = np.asarray(actions)
-                else:
-                    actions = self._random_actions()
-                step = env.step(actions.argmax(-1) if env.discrete else actions)
-                stored_actions = actions.astype(np.float32)
-                for i in range(env.num_envs):
-                    if step.is_first[i]:
-                        builder.start(i, take(step.obs, i), env.action_dim)
-                        continue
-                    episode = builder.append(i, take(step.obs, i), stored_actions[i], step.reward[i], step.is_last[i],
-                                             step.is_terminal[i])
-                    if episode is not None:
-                        self.replay.add(episode)
-                self.env_steps += int((~step.is_first).sum())
-                obs, is_first = step.obs, step.is_first
-
-                if not prefilled and self.replay.num_episodes >= c.prefill_episodes:
-                    prefilled = True
-                    carry = self.agent.init_carry(env.num_envs)
-                    is_first = np.ones(env.num_envs, bool)  # the policy starts its own latent mid-episode
-                if prefilled:
-                    # pretrain_updates right after the prefill, then train_ratio * steps / K in total.
-                    owed = c.pretrain_updates + updates_due(c, self.env_steps, env.num_sub_episodes)
-                    while self.updates < owed:
-                        display.status("pretraining" if self.updates < c.pretrain_updates else "training")
-                        self._update(metric_sums)
-                        display.refresh()
-
-                if self.env_steps >= next_log:
-                    next_log += c.log_every
-                    elapsed = max(time.time() - start_time, 1e-9)
-                    logged = {k: float(np.mean(v)) for k, v in metric_sums.items()}
-                    logged.update({"wall_time": self.wall_time(), "train/updates": self.updates,
-                                   "train/replay_episodes": self.replay.num_episodes,
-                                   "train/steps_per_second": (self.env_steps - start_steps) / elapsed,
-                                   "train/wm_horizon": wm_horizon(c, self.env_steps, self.full_length)})
-                    self.logger.log(self.env_steps, logged)
-                    metric_sums.clear()
-                if self.env_steps >= next_eval and prefilled:
-                    next_eval += c.eval_every
-                    display.status("evaluating")
-                    self._evaluate_and_checkpoint()
-                elif self.env_steps >= next_ckpt:
-                    self.save("latest")
-                if self.env_steps >= next_ckpt:
-                    next_ckpt += c.checkpoint_every
-                display.refresh()
+            while not self.finished:
+                self.collect(self.policy_actions())
+                while self.updates_owed() > 0:
+                    display.status(self.update_phase())
+                    self.state, metrics = self.agent.train_step(self.state, self._sample_batch(), self._next_key())
+                    self.record_update(jax.device_get(metrics))
+                    display.refresh()
+                self.periodic_jobs(display)
             display.status("final evaluation")
-            summary = self._evaluate_and_checkpoint()
+            return self.finish()
+
+    @property
+    def finished(self) -> bool:
+        return self.env_steps >= self.config.steps
+
+    def start_collection(self) -> None:
+        """Reset the training envs (the meta-episodes a stopped run had under way are dropped) and the schedules."""
+        c, env = self.config, self.env
+        self.builder = _EpisodeBuilder(env.num_envs)
+        self.obs = env.reset()
+        for i in range(env.num_envs):
+            self.builder.start(i, take(self.obs, i), env.action_dim)
+        self.is_first = np.ones(env.num_envs, bool)
+        self.carry = self.agent.init_carry(env.num_envs)
+        self.metric_sums: dict[str, list[float]] = defaultdict(list)
+        self.prefilled = self.replay.num_episodes >= c.prefill_episodes
+        self._log_clock = _Every(c.log_every, self.env_steps)
+        self._eval_clock = _Every(c.eval_every, self.env_steps)
+        self._checkpoint_clock = _Every(c.checkpoint_every, self.env_steps)
+        self._start_time, self._start_steps = time.time(), self.env_steps
+
+    def policy_actions(self) -> np.ndarray:
+        """Actions [N, A] for the current observations: uniform random during the prefill, then the actor's."""
+        if not self.prefilled:
+            return self._random_actions()
+        actions, self.carry = self.agent.act(self.state.world_model, self.state.actor, self.carry,
+                                             jax.tree_util.tree_map(jnp.asarray, self.obs),
+                                             jnp.asarray(self.is_first), self._next_key())
+        return np.asarray(actions)
+
+    def collect(self, actions: np.ndarray) -> None:
+        """One step of the N training envs; finished meta-episodes go to the replay."""
+        env = self.env
+        step = env.step(actions.argmax(-1) if env.discrete else actions)
+        stored_actions = actions.astype(np.float32)
+        for i in range(env.num_envs):
+            if step.is_first[i]:
+                self.builder.start(i, take(step.obs, i), env.action_dim)
+                continue
+            episode = self.builder.append(i, take(step.obs, i), stored_actions[i], step.reward[i], step.is_last[i],
+                                          step.is_terminal[i])
+            if episode is not None:
+                self.replay.add(episode)
+        self.env_steps += int((~step.is_first).sum())
+        self.obs, self.is_first = step.obs, step.is_first
+        if not self.prefilled and self.replay.num_episodes >= self.config.prefill_episodes:
+            self.prefilled = True
+            self.carry = self.agent.init_carry(env.num_envs)
+            self.is_first = np.ones(env.num_envs, bool)  # the policy starts its own latent mid-episode
+
+    def updates_owed(self) -> int:
+        """Updates still owed: pretrain_updates right after the prefill, then train_ratio * steps / K in total."""
+        if not self.prefilled:
+            return 0
+        c = self.config
+        return c.pretrain_updates + updates_due(c, self.env_steps, self.env.num_sub_episodes) - self.updates
+
+    def update_phase(self) -> str:
+        return "pretraining" if self.updates < self.config.pretrain_updates else "training"
+
+    def record_update(self, metrics: dict[str, np.ndarray]) -> None:
+        """Count an update that has been applied to `state`; stop the run if one of its losses is not finite."""
+        bad = [k for k, v in metrics.items() if not np.isfinite(v)]
+        if bad:
+            latest = self.checkpointer.latest_step("latest")
+            where = (f"the last good checkpoint is {self.run_dir / 'checkpoints' / 'latest'} (env step {latest})"
+                     if latest is not None else "no checkpoint had been saved yet")
+            raise TrainingDiverged(f"non-finite loss at update {self.updates + 1} ({', '.join(bad)}); stopping. "
+                                   f"{where}; try a lower learning rate (model_lr / actor_lr / critic_lr)")
+        self.updates += 1
+        for k, v in metrics.items():
+            self.metric_sums[k].append(float(v))
+
+    def state_needed(self) -> bool:
+        """Whether `periodic_jobs` will read `state` now (an evaluation or a checkpoint is due)."""
+        return (self._eval_clock.due(self.env_steps) and self.prefilled) or self._checkpoint_clock.due(self.env_steps)
+
+    def periodic_jobs(self, display: _Display) -> None:
+        """Log the training metrics, evaluate (and checkpoint) or only checkpoint, each when its period is up."""
+        if self._log_clock.fire(self.env_steps):
+            self._log_training_metrics()
+        if self.prefilled and self._eval_clock.fire(self.env_steps):
+            display.status("evaluating")
+            self._evaluate_and_checkpoint()
+            self._checkpoint_clock.fire(self.env_steps)
+        elif self._checkpoint_clock.fire(self.env_steps):
+            self.save("latest")
+        display.refresh()
+
+    def finish(self) -> dict[str, Any]:
+        """The final evaluation (and checkpoint), also written to eval_final.json."""
+        summary = self._evaluate_and_checkpoint()
         (self.run_dir / "eval_final.json").write_text(json.dumps(
             {"env_steps": self.env_steps, "updates": self.updates, **summary}, indent=2))
         return summary
+
+    def _log_training_metrics(self) -> None:
+        elapsed = max(time.time() - self._start_time, 1e-9)
+        logged = {k: float(np.mean(v)) for k, v in self.metric_sums.items()}
+        logged.update({"wall_time": self.wall_time(), "train/updates": self.updates,
+                       "train/replay_episodes": self.replay.num_episodes,
+                       "train/steps_per_second": (self.env_steps - self._start_steps) / elapsed,
+                       "train/wm_horizon": wm_horizon(self.config, self.env_steps, self.full_length)})
+        self.logger.log(self.env_steps, logged)
+        self.metric_sums.clear()
 
     def _random_actions(self) -> np.ndarray:
         n, a = self.env.num_envs, self.env.action_dim
@@ -303,6 +338,23 @@ def _resumed_config(saved: Config, requested: Config | int | None) -> Config:
         return saved
     steps = requested if isinstance(requested, int) else requested.steps
     return dataclasses.replace(saved, steps=steps)
+
+
+class _Every:
+    """A period on a growing counter: `due` once the counter passes the next multiple, `fire` also moves on."""
+
+    def __init__(self, period: int, start: int):
+        self.period = period
+        self.next = (start // period + 1) * period
+
+    def due(self, value: int) -> bool:
+        return value >= self.next
+
+    def fire(self, value: int) -> bool:
+        if value < self.next:
+            return False
+        self.next = (value // self.period + 1) * self.period
+        return True
 
 
 class _Display:

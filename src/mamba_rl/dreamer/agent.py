@@ -8,6 +8,7 @@ run time (a `jax.jit` over split state is ~10x cheaper per call than `nnx.jit`, 
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -60,11 +61,7 @@ class DreamerAgent:
         self.config, self.obs_dim, self.action_dim, self.discrete = config, obs_dim, action_dim, discrete
         self.image_shape = None if image_shape is None else tuple(int(n) for n in image_shape)
         self.reinforce = config.actor_grad == "reinforce" or (config.actor_grad == "auto" and discrete)
-        rngs = nnx.Rngs(config.seed)
-        feat_dim = config.stoch * config.classes + config.deter
-        world_model = WorldModel(obs_dim, action_dim, config, self.image_shape, rngs=rngs)
-        actor = Actor(feat_dim, action_dim, discrete, config, rngs=rngs)
-        critic = Critic(feat_dim, config, rngs=rngs)
+        world_model, actor, critic = self._modules(config.seed)
         self._wm_graph = nnx.graphdef(world_model)
         self._actor_graph = nnx.graphdef(actor)
         self._critic_graph = nnx.graphdef(critic)
@@ -74,6 +71,17 @@ class DreamerAgent:
         self.critic_tx = _adam(config.critic_lr, config.ac_eps, config.ac_clip)
         self.act = jax.jit(self._act, static_argnames=("explore",))
         self.train_step = jax.jit(self._train_step, donate_argnums=(0,))
+        # S seeds of this config at once: every argument gains a leading seed axis (`MultiSeedTrainer`).
+        self.act_seeds = jax.jit(jax.vmap(functools.partial(self._act, explore=True)))
+        self.train_step_seeds = jax.jit(self._train_step_seeds, donate_argnums=(0,))
+
+    def _modules(self, seed: int) -> tuple[WorldModel, Actor, Critic]:
+        c, rngs = self.config, nnx.Rngs(seed)
+        feat_dim = c.stoch * c.classes + c.deter
+        world_model = WorldModel(self.obs_dim, self.action_dim, c, self.image_shape, rngs=rngs)
+        actor = Actor(feat_dim, self.action_dim, self.discrete, c, rngs=rngs)
+        critic = Critic(feat_dim, c, rngs=rngs)
+        return world_model, actor, critic
 
     # ----- state -----
     def init_state(self) -> TrainState:
@@ -170,3 +178,13 @@ class DreamerAgent:
         new_state = TrainState(wm_params, actor_params, critic_params, slow_params, wm_opt, actor_opt,
                                critic_opt, return_norm, state.updates + 1)
         return new_state, metrics
+
+    def _train_step_seeds(self, state: TrainState, batch: Batch, key: jax.Array, active: jax.Array):
+        """S seeds' updates as one: state, batch and key [S, ...]; a seed with active[s] False keeps its state
+        (its batch and key are placeholders) -> (state, metrics [S])."""
+        new_state, metrics = jax.vmap(self._train_step)(state, batch, key)
+
+        def keep_inactive(new, old):
+            return jnp.where(active.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
+
+        return jax.tree_util.tree_map(keep_inactive, new_state, state), metrics
