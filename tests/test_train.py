@@ -340,3 +340,26 @@ def test_corrupt_checkpoint_on_load_policy_names_the_path(base_run, tmp_path):
     assert "--checkpoint best" in str(info.value)
     # the other checkpoint is unaffected
     restore_onto_agent(base_run, "best", run_dir)
+
+
+def test_compile_ahead_compiles_once_and_the_jitted_call_reuses_it():
+    from mamba_rl.train import _Display, compile_ahead
+
+    traces = []
+
+    @jax.jit
+    def update(x, y):
+        traces.append(1)  # runs only when JAX traces (compiles) the function
+        return x * 2 + y
+
+    display, compiled = _Display(None, enabled=False), set()
+    args = (jnp.ones(3), jnp.zeros(3))
+    compile_ahead(update, args, compiled, display)
+    compile_ahead(update, args, compiled, display)  # the same shapes: nothing to do
+    assert len(traces) == 1 and len(compiled) == 1
+    np.testing.assert_array_equal(update(*args), 2 * np.ones(3))
+    assert len(traces) == 1  # the call found the executable compiled ahead
+    compile_ahead(update, (jnp.ones(4), jnp.zeros(4)), compiled, display)  # a new batch length compiles anew
+    assert len(traces) == 2 and len(compiled) == 2
+    compile_ahead(lambda x: x, (jnp.ones(3),), compiled, display)  # a plain function: left alone
+    assert len(compiled) == 2

@@ -21,7 +21,7 @@ import numpy as np
 
 from mamba_rl.config import Config
 from mamba_rl.dreamer.agent import TrainState
-from mamba_rl.train import Trainer, _Display
+from mamba_rl.train import Trainer, _Display, compile_ahead
 
 _PLACEHOLDER_KEY = jax.random.PRNGKey(0)  # for seeds that sit out a batched call; never reaches their state
 
@@ -63,6 +63,7 @@ class MultiSeedTrainer:
         for trainer in self.trainers:
             trainer.agent = self.agent
         self.state: TrainState = _stack([t.state for t in self.trainers])  # every leaf [S, ...]
+        self._compiled: set = set()
 
     # ----- what the progress display reads -----
     @property
@@ -128,7 +129,6 @@ class MultiSeedTrainer:
         batches differ in length (a world-model horizon schedule at different env steps) take turns."""
         trainers = self.trainers
         while owing := [i for i, t in enumerate(trainers) if t.updates_owed() > 0]:
-            display.status(trainers[owing[0]].update_phase())
             length = trainers[owing[0]].batch_length()
             group = [i for i in owing if trainers[i].batch_length() == length]
             batches = {i: trainers[i]._sample_batch() for i in group}
@@ -137,6 +137,8 @@ class MultiSeedTrainer:
             keys = jnp.stack([trainers[i]._next_key() if i in batches else _PLACEHOLDER_KEY
                               for i in range(len(trainers))])
             active = jnp.asarray([i in batches for i in range(len(trainers))])
+            compile_ahead(self.agent.train_step_seeds, (self.state, batch, keys, active), self._compiled, display)
+            display.status(trainers[owing[0]].update_phase())
             self.state, metrics = self.agent.train_step_seeds(self.state, batch, keys, active)
             metrics = jax.device_get(metrics)  # each [S]
             for i in group:

@@ -17,6 +17,7 @@ resumed run goes on drawing new tasks; the meta-episodes that were running when 
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import json
 import math
@@ -112,6 +113,7 @@ class Trainer:
         self._last_summary: tuple[int, dict] | None = None
         self._session_start = time.time()
         self._wall_time_base = 0.0
+        self._compiled: set = set()  # (function, batch shapes) already compiled by `compile_ahead`
         if resume:
             self._resume()
         else:
@@ -179,6 +181,7 @@ class Trainer:
 
     def save(self, name: str) -> None:
         self.checkpointer.save(name, self.env_steps, self.state, self._metadata())
+        release_freed_memory()  # what the evaluation and the checkpoint writer freed, before the next update
 
     def evaluate(self, episodes: int | None = None, seed: int = HELD_OUT_SEED) -> EvalResult:
         policy = Policy(self.agent, self.state, seed=self.config.seed)
@@ -207,8 +210,10 @@ class Trainer:
             while not self.finished:
                 self.collect(self.policy_actions())
                 while self.updates_owed() > 0:
+                    batch, key = self._sample_batch(), self._next_key()
+                    compile_ahead(self.agent.train_step, (self.state, batch, key), self._compiled, display)
                     display.status(self.update_phase())
-                    self.state, metrics = self.agent.train_step(self.state, self._sample_batch(), self._next_key())
+                    self.state, metrics = self.agent.train_step(self.state, batch, key)
                     self.record_update(jax.device_get(metrics))
                     display.refresh()
                 self.periodic_jobs(display)
@@ -338,6 +343,28 @@ def _resumed_config(saved: Config, requested: Config | int | None) -> Config:
         return saved
     steps = requested if isinstance(requested, int) else requested.steps
     return dataclasses.replace(saved, steps=steps)
+
+
+def compile_ahead(fn, args: tuple, compiled: set, display: _Display) -> None:
+    """Compile the jitted update `fn` for these argument shapes before its first call, then hand the compiler's
+    freed memory back to the OS. XLA's compiler leaves ~0.7 GB of freed heap that glibc keeps, and the update's
+    ~1 GB of temporaries would come on top of it: on PRN this is a peak of 2.6 GB against 1.9 GB. The jitted call
+    that follows finds the executable in JAX's compilation cache."""
+    signature = (id(fn), tuple((np.shape(x), str(getattr(x, "dtype", ""))) for x in jax.tree_util.tree_leaves(args)))
+    if signature in compiled or not hasattr(fn, "lower"):  # a plain function (tests) has nothing to compile
+        return
+    display.status("compiling update")  # ~20 s on PRN on 2 cores, once per batch length
+    fn.lower(*args).compile()
+    compiled.add(signature)
+    release_freed_memory()
+
+
+def release_freed_memory() -> None:
+    """Return freed heap pages to the OS (glibc's malloc_trim); a no-op where there is no glibc."""
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 class _Every:

@@ -1,0 +1,92 @@
+"""Resident memory of a short PRN training run, phase by phase: after building the trainer, around the update's
+compilation, every 10 updates, around each evaluation and checkpoint, with the peak (VmHWM) so far.
+
+    .venv/bin/python benchmarks/memory_profile.py --preset mamba --steps 25000 --out results/memory_prn.json
+
+Linux only (reads /proc/self/status). Writes the phases as JSON rows {phase, updates, rss_gb, peak_gb}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import tempfile
+from pathlib import Path
+
+from mamba_rl.config import make_config, parse_overrides
+
+train_module = importlib.import_module("mamba_rl.train")
+ROWS: list[dict] = []
+
+
+def memory_gb() -> tuple[float, float]:
+    status = dict(line.split(":", 1) for line in Path("/proc/self/status").read_text().splitlines() if ":" in line)
+    return int(status["VmRSS"].split()[0]) / 1e6, int(status["VmHWM"].split()[0]) / 1e6
+
+
+def record(phase: str, updates: int) -> None:
+    rss, peak = memory_gb()
+    ROWS.append({"phase": phase, "updates": updates, "rss_gb": round(rss, 3), "peak_gb": round(peak, 3)})
+    print(f"{phase:<24} updates {updates:>5}  RSS {rss:.2f} GB  peak {peak:.2f} GB", flush=True)
+
+
+def instrument() -> None:
+    """Wrap the trainer's phases so that each records the memory before and after itself."""
+    trainer_class = train_module.Trainer
+    for name in ("evaluate", "save"):
+        method = getattr(trainer_class, name)
+
+        def wrapped(self, *args, _method=method, _name=name, **kwargs):
+            record(f"before {_name}", self.updates)
+            result = _method(self, *args, **kwargs)
+            record(f"after {_name}", self.updates)
+            return result
+
+        setattr(trainer_class, name, wrapped)
+    compile_ahead = train_module.compile_ahead
+
+    def compiling(fn, args, compiled, display):
+        fresh = len(compiled)
+        compile_ahead(fn, args, compiled, display)
+        if len(compiled) > fresh:
+            record("after compiling update", -1)
+
+    train_module.compile_ahead = compiling
+    record_update = trainer_class.record_update
+
+    def counting(self, metrics):
+        record_update(self, metrics)
+        if self.updates % 10 == 1:
+            record("update", self.updates)
+
+    trainer_class.record_update = counting
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--preset", default="mamba")
+    parser.add_argument("--steps", type=int, default=25_000)
+    parser.add_argument("--out", default="results/memory_prn.json")
+    parser.add_argument("--set", action="append", default=[], help="config override key=value")
+    args = parser.parse_args()
+    instrument()
+    overrides = {"steps": args.steps, "eval_every": 5000, "checkpoint_every": 2500, "log_every": 2500,
+                 **parse_overrides(args.set)}
+    config = make_config(args.preset, "PRN", overrides)
+    trainer = train_module.Trainer(config, Path(tempfile.mkdtemp()) / "run", progress=False)
+    record("trainer built", 0)
+    try:
+        trainer.train()
+    finally:
+        trainer.close()
+    record("end", trainer.updates)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"preset": args.preset, "steps": args.steps, "overrides": overrides,
+                               "peak_gb": max(r["peak_gb"] for r in ROWS), "rows": ROWS}, indent=2))
+    print(f"peak {max(r['peak_gb'] for r in ROWS):.2f} GB; written to {out}")
+
+
+if __name__ == "__main__":
+    main()
