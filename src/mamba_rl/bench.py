@@ -21,6 +21,7 @@ from mamba_rl.config import make_config
 from mamba_rl.dreamer.agent import DreamerAgent
 from mamba_rl.dreamer.world_model import Batch
 from mamba_rl.evaluate import make_env
+from mamba_rl.multi_seed import stack_seeds
 
 
 def _median_time(fn, repeats: int) -> tuple[float, list[float]]:
@@ -75,7 +76,6 @@ def measure_seed_scaling(config, seed_counts: list[int], repeats: int) -> dict[s
     rng = np.random.default_rng(0)
     batches = [_random_batch(env, config.batch_size, length, rng) for _ in range(max(seed_counts))]
     keys = iter(jax.random.split(jax.random.PRNGKey(0), (repeats + 1) * max(seed_counts) * len(seed_counts)))
-    stack = lambda trees: jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)  # noqa: E731
     states, updates, compile_s = {}, {}, {}
     for count in seed_counts:
         if count == 1:
@@ -85,8 +85,8 @@ def measure_seed_scaling(config, seed_counts: list[int], repeats: int) -> dict[s
                 states[count], metrics = agent.train_step(states[count], batches[0], next(keys))
                 return metrics
         else:
-            states[count] = stack([agent.init_state() for _ in range(count)])
-            batch = stack(batches[:count])
+            states[count] = stack_seeds([agent.init_state() for _ in range(count)])
+            batch = stack_seeds(batches[:count])
             active = jnp.ones(count, bool)
 
             def one(count=count, batch=batch, active=active):

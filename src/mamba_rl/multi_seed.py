@@ -3,7 +3,8 @@
 Each seed is an ordinary `Trainer` with its own run directory (LOGDIR/seed_N), environments, replay, random
 streams, metrics and checkpoints; `mamba-rl eval` and `--resume` treat each one like a single run. Only the
 two jitted calls are shared: the agent's `act_seeds` and `train_step_seeds` run all seeds' networks as one
-batched computation, which on CPU costs far less than S separate calls (the world-model scan is latency-bound).
+batched computation. That pays where one seed leaves the hardware idle (a GPU, many cores); on 2 CPU cores the
+PRN update is compute-bound and S seeds take about S times as long (`benchmarks/README.md`).
 
 Each seed draws exactly the random numbers it would draw alone (the same keys, replay samples and tasks), so it
 follows its single-seed run up to the float rounding of batched against unbatched matmuls.
@@ -23,15 +24,13 @@ from mamba_rl.config import Config
 from mamba_rl.dreamer.agent import TrainState
 from mamba_rl.train import Trainer, _Display, compile_ahead
 
-_PLACEHOLDER_KEY = jax.random.PRNGKey(0)  # for seeds that sit out a batched call; never reaches their state
-
-
 def seed_run_dirs(logdir: str | Path, seeds: list[int]) -> list[Path]:
     """The run directory of each seed: LOGDIR/seed_N."""
     return [Path(logdir) / f"seed_{seed}" for seed in seeds]
 
 
-def _stack(trees: list) -> Any:
+def stack_seeds(trees: list) -> Any:
+    """Per-seed pytrees of equal structure -> one pytree whose leaves gain a leading seed axis [S, ...]."""
     return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
 
 
@@ -62,7 +61,7 @@ class MultiSeedTrainer:
         self.agent = self.trainers[0].agent
         for trainer in self.trainers:
             trainer.agent = self.agent
-        self.state: TrainState = _stack([t.state for t in self.trainers])  # every leaf [S, ...]
+        self.state: TrainState = stack_seeds([t.state for t in self.trainers])  # every leaf [S, ...]
         self._compiled: set = set()
 
     # ----- what the progress display reads -----
@@ -107,13 +106,14 @@ class MultiSeedTrainer:
     def _collect(self, live: list[int]) -> None:
         """One env step of every live seed; the prefilled ones act through one batched call."""
         trainers = self.trainers
+        placeholder = jax.random.PRNGKey(0)  # the key of a seed that sits out; its output is discarded
         acting = [i for i in live if trainers[i].prefilled]
         if acting:
-            keys = jnp.stack([trainers[i]._next_key() if i in acting else _PLACEHOLDER_KEY
+            keys = jnp.stack([trainers[i]._next_key() if i in acting else placeholder
                               for i in range(len(trainers))])
             obs = jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.stack(xs)), *[t.obs for t in trainers])
             actions, carry = self.agent.act_seeds(self.state.world_model, self.state.actor,
-                                                  _stack([t.carry for t in trainers]), obs,
+                                                  stack_seeds([t.carry for t in trainers]), obs,
                                                   jnp.asarray(np.stack([t.is_first for t in trainers])), keys)
             actions = np.asarray(actions)  # [S, N, A]
         for i in live:
@@ -128,13 +128,14 @@ class MultiSeedTrainer:
         """Batched updates until no seed owes one; a seed that owes none sits the call out unchanged. Seeds whose
         batches differ in length (a world-model horizon schedule at different env steps) take turns."""
         trainers = self.trainers
+        placeholder = jax.random.PRNGKey(0)  # the key of a seed that sits out; its state is kept as it was
         while owing := [i for i, t in enumerate(trainers) if t.updates_owed() > 0]:
             length = trainers[owing[0]].batch_length()
             group = [i for i in owing if trainers[i].batch_length() == length]
             batches = {i: trainers[i]._sample_batch() for i in group}
             filler = batches[group[0]]
-            batch = _stack([batches.get(i, filler) for i in range(len(trainers))])
-            keys = jnp.stack([trainers[i]._next_key() if i in batches else _PLACEHOLDER_KEY
+            batch = stack_seeds([batches.get(i, filler) for i in range(len(trainers))])
+            keys = jnp.stack([trainers[i]._next_key() if i in batches else placeholder
                               for i in range(len(trainers))])
             active = jnp.asarray([i in batches for i in range(len(trainers))])
             compile_ahead(self.agent.train_step_seeds, (self.state, batch, keys, active), self._compiled, display)
@@ -178,4 +179,4 @@ def train_seeds(config: Config | int | None, seeds: list[int], logdir: str | Pat
         trainer.close()
 
 
-__all__ = ["MultiSeedTrainer", "seed_run_dirs", "train_seeds"]
+__all__ = ["MultiSeedTrainer", "seed_run_dirs", "stack_seeds", "train_seeds"]

@@ -113,7 +113,7 @@ class Trainer:
         self._last_summary: tuple[int, dict] | None = None
         self._session_start = time.time()
         self._wall_time_base = 0.0
-        self._compiled: set = set()  # (function, batch shapes) already compiled by `compile_ahead`
+        self._compiled: set = set()  # (function, argument shapes) already compiled by `compile_ahead`
         if resume:
             self._resume()
         else:
@@ -159,10 +159,8 @@ class Trainer:
 
     def _sample_batch(self) -> Batch:
         c = self.config
-        if c.sampling == "full":
-            data = self.replay.sample_full(self.rng, c.batch_size, self.batch_length())
-        else:
-            data = self.replay.sample_chunks(self.rng, c.batch_size, self.batch_length())
+        sample = self.replay.sample_full if c.sampling == "full" else self.replay.sample_chunks
+        data = sample(self.rng, c.batch_size, self.batch_length())
         obs = jax.tree_util.tree_map(jnp.asarray, from_replay_fields(data))
         return Batch(obs=obs, action=jnp.asarray(data["action"]),
                      reward=jnp.asarray(data["reward"]), is_first=jnp.asarray(data["is_first"]),
