@@ -47,8 +47,9 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_VENV = REPO_ROOT / ".venv-reference"
 PROJECT_PYTHON = REPO_ROOT / ".venv" / "bin" / "python"
 CURVE_COPY = REPO_ROOT / "benchmarks" / "results" / "reference_prn_curve.json"
-REFERENCE_PACKAGES = ["torch==2.13.0", "numpy", "ruamel.yaml", "gym==0.23.1", "opencv-python-headless"]
-REFERENCE_IMPORTS = "import torch, numpy, ruamel.yaml, gym, cv2"
+REFERENCE_PACKAGES = ["torch==2.13.0", "numpy", "ruamel.yaml", "gym==0.23.1", "opencv-python-headless",
+                      "pillow", "matplotlib", "shapely"]  # the last three: Escape Room's env (reference_update.py)
+REFERENCE_IMPORTS = "import torch, numpy, ruamel.yaml, gym, cv2, PIL, matplotlib, shapely"
 CONFIG_SECTIONS = ("defaults", "halfcircle")
 NUM_EVAL_TASKS = 100
 GOAL_RADIUS = 0.2  # PRN's goal radius, in the project and in the reference (`goal_radius: 2` / 10)
@@ -153,7 +154,7 @@ def reexec_driver(python: str, threads: int) -> None:
 # ---------------------------------------------------------------------------------------------------------
 
 
-def prepare_reference_copy(reference_dir: Path, target: Path) -> Path:
+def prepare_reference_copy(reference_dir: Path, target: Path, extra_patches=()) -> Path:
     if not (reference_dir / "dreamer.py").exists() or not (reference_dir / "configs.yaml").exists():
         sys.exit(f"{reference_dir} does not look like a checkout of zoharri/mamba (no dreamer.py / configs.yaml)")
     if target.exists():
@@ -163,7 +164,7 @@ def prepare_reference_copy(reference_dir: Path, target: Path) -> Path:
         if item.suffix == ".py" or item.name in ("configs.yaml", "LICENSE"):
             shutil.copy2(item, target / item.name)
     shutil.copytree(reference_dir / "envs", target / "envs")
-    for filename, original, replacement, _ in PATCHES:
+    for filename, original, replacement, _ in [*PATCHES, *extra_patches]:
         path = target / filename
         text = path.read_text()
         if text.count(original) != 1:
@@ -217,13 +218,16 @@ def merge_config(base: dict, update: dict) -> None:
             base[key] = value
 
 
-def build_config(src: Path, tools, args, out: Path) -> argparse.Namespace:
+def build_config(src: Path, tools, args, out: Path, sections_used=CONFIG_SECTIONS, task="halfcircle_prn",
+                 overrides: dict | None = None) -> argparse.Namespace:
+    """The reference's config for `sections_used` (merged in order, then `overrides`), as its dreamer.py makes it."""
     from ruamel.yaml import YAML
 
     sections = YAML(typ="safe", pure=True).load((src / "configs.yaml").read_text())
     merged: dict = {}
-    for name in CONFIG_SECTIONS:
+    for name in sections_used:
         merge_config(merged, sections[name])
+    merge_config(merged, overrides or {})
     # what dreamer.py's argparse makes of each default
     config = argparse.Namespace(**{key: tools.args_type(value)(value) for key, value in merged.items()})
 
@@ -240,13 +244,13 @@ def build_config(src: Path, tools, args, out: Path) -> argparse.Namespace:
     config.log_every //= config.action_repeat
     config.time_limit //= config.action_repeat
 
-    config.task = "halfcircle_prn"
+    config.task = task
     config.device = "cpu"
     config.seed = args.seed
     config.logdir = out
     config.traindir = out / "train_eps"
     config.evaldir = out / "eval_eps"
-    if args.prefill_episodes is not None:
+    if getattr(args, "prefill_episodes", None) is not None:
         config.prefill = args.prefill_episodes
     return config
 

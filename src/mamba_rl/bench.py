@@ -44,26 +44,33 @@ def _random_batch(env, batch_size: int, length: int, rng: np.random.Generator) -
                  mask=jnp.ones((batch_size, length), jnp.float32))
 
 
-def measure_update(config, repeats: int) -> dict[str, Any]:
+def update_timer(config) -> tuple[Any, dict[str, Any]]:
+    """A callable running one training update of `config` on a fixed full-length batch (compiled on return), and
+    what it measures: compile seconds and the shapes that set the cost."""
     env = make_env(config, 1, 0)
     agent = DreamerAgent(config, env.obs_dim, env.action_dim, env.discrete)
-    state = agent.init_state()
     length = env.meta_episode_length + 1
     batch = _random_batch(env, config.batch_size, length, np.random.default_rng(0))
-    keys = iter(jax.random.split(jax.random.PRNGKey(0), repeats + 1))
-    holder = {"state": state}
+    env.close()
+    key = jax.random.PRNGKey(0)
+    holder = {"state": agent.init_state(), "key": key}
 
     def one_update():
-        holder["state"], metrics = agent.train_step(holder["state"], batch, next(keys))
+        holder["key"], sub = jax.random.split(holder["key"])
+        holder["state"], metrics = agent.train_step(holder["state"], batch, sub)
         return metrics
 
     start = time.perf_counter()
     jax.block_until_ready(one_update())
-    compile_s = time.perf_counter() - start
+    info = {"compile_s": time.perf_counter() - start, "sequence_length": length, "batch_size": config.batch_size,
+            "imag_starts": config.imag_starts, "wm_indices": config.wm_indices, "imag_horizon": config.imag_horizon}
+    return one_update, info
+
+
+def measure_update(config, repeats: int) -> dict[str, Any]:
+    one_update, info = update_timer(config)
     median, times = _median_time(one_update, repeats)
-    return {"update_s_median": median, "update_s_all": times, "compile_s": compile_s, "sequence_length": length,
-            "batch_size": config.batch_size, "imag_starts": config.imag_starts, "wm_indices": config.wm_indices,
-            "imag_horizon": config.imag_horizon}
+    return {"update_s_median": median, "update_s_all": times, **info}
 
 
 def measure_seed_scaling(config, seed_counts: list[int], repeats: int) -> dict[str, Any]:

@@ -147,11 +147,36 @@ def _show_meta_episode(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    if args.reference_dir:
+        return _bench_against_reference(args)
     from mamba_rl.bench import run_throughput
 
     run_throughput(Path(args.output), repeats=args.repeats, overrides=parse_overrides(args.set or []),
                    preset=args.preset, seed_counts=args.seeds)
     return 0
+
+
+def _bench_against_reference(args: argparse.Namespace) -> int:
+    """The side-by-side timing lives in the source checkout's benchmarks/ (it drives the reference's code under its
+    own interpreter): run it with this interpreter and the same options."""
+    import subprocess
+
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "throughput.py"
+    if not script.exists():
+        print(f"error: --reference-dir needs the project's source checkout ({script} is missing); run "
+              "benchmarks/throughput.py --reference-dir PATH from a clone instead", file=sys.stderr)
+        return 2
+    if not (Path(args.reference_dir) / "dreamer.py").exists():
+        print(f"error: --reference-dir {args.reference_dir}: no dreamer.py there; give a checkout of the paper's "
+              "code (github zoharri/mamba)", file=sys.stderr)
+        return 2
+    command = [sys.executable, str(script), "--reference-dir", args.reference_dir, "--out", args.output,
+               "--preset", args.preset, "--rounds", str(args.rounds)]
+    command += [f"--env={env_id}" for env_id in args.env or ["PRN"]]
+    command += [f"--set={pair}" for pair in args.set or []]
+    if args.reference_python:
+        command += ["--reference-python", args.reference_python]
+    return subprocess.call(command)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -214,6 +239,16 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--seeds", type=_seed_list, default=None, metavar="S1,S2,...",
                    help="also time S seeds trained as one batched update for each count S (e.g. 1,4); the "
                         "per-seed speed-up is against the first count")
+    b.add_argument("--reference-dir", default=None, metavar="PATH",
+                   help="instead: time the paper's own code (a checkout of zoharri/mamba) against mamba-rl's update, "
+                        "alternating in one run, and write the ratio (needs the source checkout's benchmarks/)")
+    b.add_argument("--reference-python", default=None, metavar="PYTHON",
+                   help="with --reference-dir: an interpreter with torch, numpy, ruamel.yaml, gym 0.23, opencv "
+                        "(default: .venv-reference in the checkout, created on first use)")
+    b.add_argument("--env", action="append", default=None, metavar="ID",
+                   help="with --reference-dir: PRN, Rooms-3 or EscapeRoom, repeatable (default PRN)")
+    b.add_argument("--rounds", type=int, default=5,
+                   help="with --reference-dir: alternations of 2 updates per side (5)")
     b.set_defaults(func=_bench)
     return parser
 
