@@ -60,6 +60,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
+    if not (Path(args.reference_dir) / "dreamer.py").exists():
+        sys.exit(f"--reference-dir {args.reference_dir} does not look like a checkout of zoharri/mamba (no dreamer.py)")
 
     import numpy as np
     import torch

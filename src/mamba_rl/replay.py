@@ -93,6 +93,11 @@ class MetaEpisodeReplay:
         """Sum of the lengths of the stored episodes."""
         return self._num_steps
 
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the stored arrays in memory (bounded by `capacity_steps` times one step's bytes)."""
+        return sum(array.nbytes for episode in self._episodes for array in episode.arrays.values())
+
     def __len__(self) -> int:
         return len(self._episodes)
 
