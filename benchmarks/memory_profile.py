@@ -1,9 +1,12 @@
-"""Resident memory of a short PRN training run, phase by phase: after building the trainer, around the update's
-compilation, every 10 updates, around each evaluation and checkpoint, with the peak (VmHWM) so far.
+"""Resident memory of a short training run, phase by phase: after building the trainer, around the update's
+compilation, every 10 updates, around each evaluation and checkpoint, with the peak (VmHWM) so far and the replay's
+own arrays (`MetaEpisodeReplay.nbytes`).
 
     .venv/bin/python benchmarks/memory_profile.py --preset mamba --steps 25000 --out results/memory_prn.json
+    .venv/bin/python benchmarks/memory_profile.py --env VisualReacher --steps 6000 --set replay_capacity=3000 \
+        --out results/memory_visual_reacher.json
 
-Linux only (reads /proc/self/status). Writes the phases as JSON rows {phase, updates, rss_gb, peak_gb}.
+Linux only (reads /proc/self/status). Writes the phases as JSON rows {phase, updates, rss_gb, peak_gb, replay_gb}.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from mamba_rl.config import make_config, parse_overrides
 
 train_module = importlib.import_module("mamba_rl.train")
 ROWS: list[dict] = []
+TRAINER = None  # the run being profiled, for its replay's size
 
 
 def memory_gb() -> tuple[float, float]:
@@ -27,8 +31,11 @@ def memory_gb() -> tuple[float, float]:
 
 def record(phase: str, updates: int) -> None:
     rss, peak = memory_gb()
-    ROWS.append({"phase": phase, "updates": updates, "rss_gb": round(rss, 3), "peak_gb": round(peak, 3)})
-    print(f"{phase:<24} updates {updates:>5}  RSS {rss:.2f} GB  peak {peak:.2f} GB", flush=True)
+    replay_gb = TRAINER.replay.nbytes / 1e9 if TRAINER is not None else 0.0
+    ROWS.append({"phase": phase, "updates": updates, "rss_gb": round(rss, 3), "peak_gb": round(peak, 3),
+                 "replay_gb": round(replay_gb, 4)})
+    print(f"{phase:<24} updates {updates:>5}  RSS {rss:.2f} GB  peak {peak:.2f} GB  replay {replay_gb:.3f} GB",
+          flush=True)
 
 
 def instrument() -> None:
@@ -65,16 +72,18 @@ def instrument() -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="PRN")
     parser.add_argument("--preset", default="mamba")
     parser.add_argument("--steps", type=int, default=25_000)
     parser.add_argument("--out", default="results/memory_prn.json")
     parser.add_argument("--set", action="append", default=[], help="config override key=value")
     args = parser.parse_args()
+    global TRAINER
     instrument()
     overrides = {"steps": args.steps, "eval_every": 5000, "checkpoint_every": 2500, "log_every": 2500,
                  **parse_overrides(args.set)}
-    config = make_config(args.preset, "PRN", overrides)
-    trainer = train_module.Trainer(config, Path(tempfile.mkdtemp()) / "run", progress=False)
+    config = make_config(args.preset, args.env, overrides)
+    trainer = TRAINER = train_module.Trainer(config, Path(tempfile.mkdtemp()) / "run", progress=False)
     record("trainer built", 0)
     try:
         trainer.train()
@@ -83,7 +92,9 @@ def main() -> None:
     record("end", trainer.updates)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"preset": args.preset, "steps": args.steps, "overrides": overrides,
+    out.write_text(json.dumps({"env_id": args.env, "preset": args.preset, "steps": args.steps,
+                               "replay_bytes_per_step": train_module.replay_bytes_per_step(trainer.env),
+                               "overrides": overrides,
                                "peak_gb": max(r["peak_gb"] for r in ROWS), "rows": ROWS}, indent=2))
     print(f"peak {max(r['peak_gb'] for r in ROWS):.2f} GB; written to {out}")
 

@@ -15,9 +15,9 @@ from mamba_rl.dreamer.nets import ImageDecoder, ImageEncoder, image_stages
 from mamba_rl.envs.meta import MetaEpisode
 from mamba_rl.envs.observations import IMAGE_KEY, VECTOR_KEY
 from mamba_rl.envs.registry import make_vector
-from mamba_rl.evaluate import load_policy
+from mamba_rl.evaluate import load_policy, make_env
 from mamba_rl.replay import MetaEpisodeReplay
-from mamba_rl.train import train
+from mamba_rl.train import replay_bytes_per_step, replay_memory_note, train
 
 SIZE = 16
 
@@ -160,6 +160,14 @@ def test_tiny_training_run_on_an_image_env(tmp_path):
     with np.load(stored[0]) as episode:
         assert episode["image"].dtype == np.uint8 and episode["image"].shape == (13, SIZE, SIZE, 3)
         assert episode["obs"].shape == (13, 2)
+    # the replay's memory is what replay_bytes_per_step says per stored step (the bound replay_capacity sets)
+    replay = MetaEpisodeReplay.load(tmp_path / "run" / "replay", config.replay_capacity)
+    env = make_env(config, 1, 0)
+    per_step = replay_bytes_per_step(env)
+    assert per_step == SIZE * SIZE * 3 + 4 * (2 + 2 + 1) + 3
+    assert replay.nbytes == replay.num_steps * per_step
+    assert replay_memory_note(env, 1000) is None
+    assert "replay_capacity" in replay_memory_note(env, 10**7) and "0.8 kB = 7.9 GB" in replay_memory_note(env, 10**7)
     policy = load_policy(tmp_path / "run", "latest")
     assert policy.agent.image_shape == (SIZE, SIZE, 3)
     obs = {VECTOR_KEY: np.zeros((2, 2), np.float32), IMAGE_KEY: np.zeros((2, SIZE, SIZE, 3), np.uint8)}

@@ -1,4 +1,4 @@
-"""Command line: `mamba-rl train | eval | envs | bench`."""
+"""Command line: `mamba-rl train | eval | envs | bench | sweep`."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from mamba_rl import sweep
 from mamba_rl.config import PRESETS, ConfigError, describe_fields, make_config, parse_overrides
 
 EPILOG_TRAIN = """examples:
@@ -179,6 +180,10 @@ def _bench_against_reference(args: argparse.Namespace) -> int:
     return subprocess.call(command)
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    return sweep.run_command(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mamba-rl", description="Model-based meta-RL: MAMBA and baselines.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -250,6 +255,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--rounds", type=int, default=5,
                    help="with --reference-dir: alternations of 2 updates per side (5)")
     b.set_defaults(func=_bench)
+
+    sweep.add_parser(sub).set_defaults(func=_sweep)
     return parser
 
 

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -27,17 +28,39 @@ def make_env(config: Config, num_envs: int, seed: int) -> VectorMetaEnv:
                        time_in_obs=config.time_in_obs, **config.env_kwargs)
 
 
+def task_set_hash(tasks: Sequence[Any]) -> str:
+    """A content hash of a task set: the first 16 hex digits of a SHA-256 over the tasks in order, each task's
+    pytree leaves in JAX's flattening order as (key path, dtype, shape, little-endian bytes). The same tasks give
+    the same hash on any machine; another seed, count, order or task value gives another."""
+    digest = hashlib.sha256()
+    for task in tasks:
+        digest.update(b"task;")
+        for path, leaf in jax.tree_util.tree_flatten_with_path(task)[0]:
+            array = np.asarray(leaf)
+            if array.dtype == object:  # a task leaf numpy cannot hold as numbers: its repr stands in
+                data = repr(leaf).encode()
+            else:
+                array = np.ascontiguousarray(array, dtype=array.dtype.newbyteorder("<"))
+                data = array.tobytes()
+            digest.update(f"{jax.tree_util.keystr(path)};{array.dtype.str};{array.shape};{len(data)};".encode())
+            digest.update(data)
+    return digest.hexdigest()[:16]
+
+
 @dataclass
 class EvalResult:
     returns: np.ndarray  # [n] total return of each meta-episode
     sub_returns: np.ndarray  # [n, K] return of each sub-episode
+    task_set_hash: str | None = None  # `task_set_hash` of the tasks evaluated, in order
 
     def summary(self) -> dict[str, Any]:
-        out = {"episodes": int(len(self.returns)), "return_mean": float(self.returns.mean()),
-               "return_std": float(self.returns.std())}
+        out: dict[str, Any] = {"episodes": int(len(self.returns)), "return_mean": float(self.returns.mean()),
+                               "return_std": float(self.returns.std())}
         for k in range(self.sub_returns.shape[1]):
             out[f"sub{k + 1}_mean"] = float(self.sub_returns[:, k].mean())
             out[f"sub{k + 1}_std"] = float(self.sub_returns[:, k].std())
+        if self.task_set_hash is not None:
+            out["task_set_hash"] = self.task_set_hash
         return out
 
 
@@ -117,7 +140,8 @@ class Policy:
 
 def evaluate_policy(policy: Policy, episodes: int = 1000, seed: int = HELD_OUT_SEED,
                     batch: int = EVAL_BATCH) -> EvalResult:
-    """Mean behaviour over `episodes` held-out tasks drawn from `seed` (the same seed, the same tasks)."""
+    """Mean behaviour over `episodes` held-out tasks drawn from `seed` (the same seed, the same tasks); the result
+    carries the tasks' `task_set_hash`, so that two evaluations can be checked to have scored the same tasks."""
     config = policy.config
     num_envs = min(batch, episodes)
     env = make_env(config, num_envs, seed)
@@ -128,7 +152,7 @@ def evaluate_policy(policy: Policy, episodes: int = 1000, seed: int = HELD_OUT_S
         results.append(run_meta_episodes(env, chunk, policy.step, policy.agent.init_carry(num_envs)))
     env.close()
     return EvalResult(np.concatenate([r.returns for r in results]),
-                      np.concatenate([r.sub_returns for r in results]))
+                      np.concatenate([r.sub_returns for r in results]), task_set_hash(tasks))
 
 
 def read_run_config(run_dir: str | Path) -> Config:
@@ -160,5 +184,5 @@ def load_policy(run_dir: str | Path, checkpoint: str = "best", seed: int = 0) ->
     return Policy(agent, state, seed=seed)
 
 
-__all__ = ["EvalResult", "Policy", "evaluate_policy", "load_policy", "run_meta_episodes", "CheckpointError",
-           "HELD_OUT_SEED"]
+__all__ = ["EvalResult", "Policy", "evaluate_policy", "load_policy", "run_meta_episodes", "task_set_hash",
+           "CheckpointError", "HELD_OUT_SEED"]

@@ -21,6 +21,8 @@ import ctypes
 import dataclasses
 import json
 import math
+import os
+import sys
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -38,6 +40,28 @@ from mamba_rl.envs.observations import Observation, from_replay_fields, take, to
 from mamba_rl.evaluate import HELD_OUT_SEED, EvalResult, Policy, evaluate_policy, make_env, read_run_config
 from mamba_rl.logger import RunLogger
 from mamba_rl.replay import MetaEpisodeReplay
+
+
+def replay_bytes_per_step(env) -> int:
+    """Bytes one stored step takes in the in-memory replay: float32 vector observation, action and reward, three
+    flags, and the uint8 image of an image env."""
+    image = math.prod(env.image_shape) if env.image_shape is not None else 0
+    return 4 * (env.obs_dim + env.action_dim + 1) + 3 + image
+
+
+def replay_memory_note(env, capacity_steps: int) -> str | None:
+    """A warning when a full replay would hold more than 1 GB (image envs), naming the field that bounds it."""
+    per_step = replay_bytes_per_step(env)
+    total_gb = capacity_steps * per_step / 1e9
+    if total_gb <= 1.0:
+        return None
+    try:
+        ram_gb = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 1e9
+    except (ValueError, OSError, AttributeError):
+        ram_gb = float("nan")
+    note = (f"note: a full replay holds {capacity_steps:,} steps x {per_step / 1e3:.1f} kB = {total_gb:.1f} GB in "
+            f"memory (this machine has {ram_gb:.0f} GB); --set replay_capacity=N bounds it")
+    return note + (": lower it, or the run will run out of memory" if total_gb > 0.7 * ram_gb else "")
 
 
 class TrainingDiverged(RuntimeError):
@@ -103,6 +127,9 @@ class Trainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.env = make_env(config, config.num_envs, config.seed)
         self.full_length = self.env.meta_episode_length + 1  # H actions, H + 1 observations
+        note = replay_memory_note(self.env, config.replay_capacity)
+        if note:
+            print(note, file=sys.stderr)
         self.agent = DreamerAgent(config, self.env.obs_dim, self.env.action_dim, self.env.discrete,
                                   self.env.image_shape)
         self.checkpointer = Checkpointer(self.run_dir / "checkpoints")
@@ -191,7 +218,8 @@ class Trainer:
         summary = self.evaluate().summary()
         self._last_summary = (self.env_steps, summary)
         self.last_eval = summary["return_mean"]
-        self.logger.log(self.env_steps, {**{f"eval/{k}": v for k, v in summary.items()},
+        # metrics rows take numbers only: the task-set hash (the same at every evaluation) goes to eval_final.json
+        self.logger.log(self.env_steps, {**{f"eval/{k}": v for k, v in summary.items() if k != "task_set_hash"},
                                          "wall_time": self.wall_time(), "train/updates": self.updates})
         if summary["return_mean"] > self.best_return:
             self.best_return = summary["return_mean"]
