@@ -31,6 +31,9 @@ import numpy as np
 
 BENCHMARKS = Path(__file__).resolve().parent
 RESULT_COPY = BENCHMARKS / "results" / "throughput_vs_reference.json"
+# A pause before each side's turn: the other side's thread pools (OpenMP, XLA's) keep spinning for a while after
+# their last op and would otherwise take CPU from the first update timed after them.
+SETTLE_S = 1.0
 
 # env id -> (configs.yaml section, the reference's task name, overrides); every one at the full world-model horizon
 # (mamba-rl's bench times full-length batches): Rooms' `initial_wm_horizon` is otherwise 50 of 200 at the start of a
@@ -102,7 +105,9 @@ def compare_with_reference(args) -> dict:
             ours()  # a second call: the first after compilation can still pay for allocation
             times = {"reference": [], "mamba_rl": []}
             for round_index in range(args.rounds):
+                time.sleep(SETTLE_S)
                 times["reference"] += worker.time_updates(args.per_round)
+                time.sleep(SETTLE_S)
                 for _ in range(args.per_round):
                     start = time.perf_counter()
                     jax.block_until_ready(ours())
@@ -121,7 +126,7 @@ def compare_with_reference(args) -> dict:
               f"{len(times['mamba_rl'])}): {row['ratio']:.2f}x", flush=True)
     result = {"description": "seconds per training update, the paper's code (its Dreamer._train) against mamba-rl's "
                              "train_step, alternating in one run", "rounds": args.rounds, "per_round": args.per_round,
-              "threads": args.threads, "rows": rows,
+              "threads": args.threads, "settle_s": SETTLE_S, "rows": rows,
               "machine": {"platform": platform.platform(), "processor": _cpu_name(), "jax": jax.__version__,
                           "cpu_count": os.cpu_count(), "date": time.strftime("%Y-%m-%d %H:%M")}}
     for path in (out / "vs_reference.json", RESULT_COPY):
