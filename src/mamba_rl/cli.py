@@ -1,4 +1,4 @@
-"""Command line: `mamba-rl train | eval | envs | bench | sweep`."""
+"""Command line: `mamba-rl train | eval | envs | bench | sweep | evaluate-sweep | report`."""
 
 from __future__ import annotations
 
@@ -7,8 +7,9 @@ import json
 import sys
 from pathlib import Path
 
-from mamba_rl import sweep
+from mamba_rl import sweep, sweep_eval
 from mamba_rl.config import PRESETS, ConfigError, describe_fields, make_config, parse_overrides
+from mamba_rl.report import command as report_command
 
 EPILOG_TRAIN = """examples:
   mamba-rl train --env PRN --preset mamba --steps 100000 --logdir runs/prn
@@ -75,7 +76,8 @@ def _eval(args: argparse.Namespace) -> int:
     _print_summary(summary, f"{args.run_dir} [{args.checkpoint}] on {args.episodes} held-out tasks")
     out = Path(args.output) if args.output else Path(args.run_dir) / f"eval_{args.checkpoint}.json"
     out.write_text(json.dumps({"checkpoint": args.checkpoint, "seed": args.seed, **summary,
-                               "returns": result.returns.tolist()}, indent=2))
+                               "returns": result.returns.tolist(),  # [n]
+                               "sub_returns": result.sub_returns.tolist()}, indent=2))  # [n][K]
     print(f"written to {out}")
     return 0
 
@@ -257,6 +259,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=_bench)
 
     sweep.add_parser(sub).set_defaults(func=_sweep)
+    sweep_eval.add_parser(sub).set_defaults(func=sweep_eval.run_command)
+    report_command.add_parser(sub).set_defaults(func=report_command.run_command)
     return parser
 
 

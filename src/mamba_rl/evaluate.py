@@ -63,6 +63,14 @@ class EvalResult:
             out["task_set_hash"] = self.task_set_hash
         return out
 
+    def record(self) -> dict[str, Any]:
+        """The summary as lists, with every meta-episode's total and per-sub-episode returns (JSON types)."""
+        return {"return_mean": float(self.returns.mean()), "return_std": float(self.returns.std()),
+                "sub_means": self.sub_returns.mean(0).tolist(),  # [K]
+                "sub_stds": self.sub_returns.std(0).tolist(),  # [K]
+                "returns": self.returns.tolist(),  # [n]
+                "sub_returns": self.sub_returns.tolist()}  # [n][K]
+
 
 def run_meta_episodes(env: VectorMetaEnv, tasks: list, policy_step: Callable, carry: Any) -> EvalResult:
     """Run one meta-episode per task (len(tasks) <= env.num_envs) and record rewards by sub-episode.
@@ -172,17 +180,22 @@ def build_agent(config: Config) -> DreamerAgent:
 
 def load_policy(run_dir: str | Path, checkpoint: str = "best", seed: int = 0) -> Policy:
     """Load a run directory into a `Policy` (deterministic actions: the actor's mode)."""
+    return load_checkpoint(run_dir, checkpoint, seed)[0]
+
+
+def load_checkpoint(run_dir: str | Path, checkpoint: str = "best", seed: int = 0) -> tuple[Policy, dict[str, Any]]:
+    """`load_policy`, also returning the metadata saved with the checkpoint (`env_steps`, `updates`, ...)."""
     if checkpoint not in ("best", "latest"):
         raise ValueError(f"checkpoint must be 'best' or 'latest', got {checkpoint!r}")
     config = read_run_config(run_dir)
     agent = build_agent(config)
     checkpointer = Checkpointer(Path(run_dir) / "checkpoints")
     try:
-        state, _ = checkpointer.restore(checkpoint, agent.init_state())
+        state, metadata = checkpointer.restore(checkpoint, agent.init_state())
     finally:
         checkpointer.close()
-    return Policy(agent, state, seed=seed)
+    return Policy(agent, state, seed=seed), metadata
 
 
-__all__ = ["EvalResult", "Policy", "evaluate_policy", "load_policy", "run_meta_episodes", "task_set_hash",
-           "CheckpointError", "HELD_OUT_SEED"]
+__all__ = ["EvalResult", "Policy", "evaluate_policy", "load_checkpoint", "load_policy", "run_meta_episodes",
+           "task_set_hash", "CheckpointError", "HELD_OUT_SEED"]

@@ -572,7 +572,7 @@ def run_ray(runs: list[PlannedRun], book: StatusBook, address: str, cpus: float,
 
 # ----------------------------------------------------------------------------- the command
 
-def _positive_int(text: str) -> int:
+def positive_int(text: str) -> int:
     try:
         value = int(float(text)) if "e" in text.lower() else int(text)
     except ValueError:
@@ -606,14 +606,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help=f"one or more of: {', '.join(PRESETS)} (default mamba)")
     p.add_argument("--seeds", type=parse_seeds, required=True, metavar="N|A,B,...",
                    help="N: seeds 0..N-1; A,B,...: those seeds (one seed S alone: 'S,')")
-    p.add_argument("--steps", type=_positive_int, required=True, help="real env steps of every run")
+    p.add_argument("--steps", type=positive_int, required=True, help="real env steps of every run")
     p.add_argument("--out", required=True, metavar="DIR", help="the sweep's directory")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a config field for every run, repeatable (see `mamba-rl train --help-config`)")
     p.add_argument("--backend", choices=BACKENDS, default="sequential",
                    help="sequential: one run after the other (default); seeds: the seeds of each env and preset "
                         "as one batched update; pool: a local process pool; ray: one Ray task per run")
-    p.add_argument("--workers", type=_positive_int, default=2, help="processes of the pool backend (2)")
+    p.add_argument("--workers", type=positive_int, default=2, help="processes of the pool backend (2)")
     p.add_argument("--ray", default="auto", metavar="auto|ADDRESS",
                    help="ray backend: 'auto' (a running cluster Ray finds, else a local instance) or a cluster "
                         "address such as ray://head:10001")

@@ -1,0 +1,157 @@
+"""The report's PNGs (matplotlib, no display needed): learning curves per env, returns per sub-episode (the paper's
+Figure 4 as grouped bars), and a scripted meta-episode picture per env."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.ticker import EngFormatter
+
+from mamba_rl.report.paper import paper_number
+from mamba_rl.report.sweep_data import Group, Sweep
+
+CURVE_POINTS = 200
+DPI = 90
+PRESET_COLOURS = {"mamba": "tab:blue", "dreamer-tune": "tab:orange", "dreamer-vanilla": "tab:green",
+                  "rl2": "tab:purple", "varibad": "tab:brown", "varibad-local": "tab:pink", "hyperx": "tab:olive"}
+OTHER_COLOURS = ("tab:red", "tab:cyan", "tab:gray", "black", "gold", "navy")
+
+
+def preset_colours(presets: list[str]) -> dict[str, str]:
+    """A fixed colour per preset (the same in every figure)."""
+    others = iter(OTHER_COLOURS * (1 + len(presets) // len(OTHER_COLOURS)))
+    return {preset: PRESET_COLOURS.get(preset) or next(others) for preset in presets}
+
+
+def seed_band(curves: list[tuple[np.ndarray, np.ndarray]], points: int = CURVE_POINTS):
+    """Interpolate each seed's (x, y) curve onto a common grid over the x range every seed covers; returns
+    (grid, mean, min, max) over seeds, or None when the seeds' ranges do not overlap."""
+    cleaned = []
+    for x, y in curves:
+        x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+        keep = np.isfinite(x) & np.isfinite(y)
+        order = np.argsort(x[keep], kind="stable")
+        if order.size:
+            cleaned.append((x[keep][order], y[keep][order]))
+    if not cleaned:
+        return None
+    start, stop = max(x[0] for x, _ in cleaned), min(x[-1] for x, _ in cleaned)
+    if start > stop:
+        return None
+    grid = np.linspace(start, stop, points) if stop > start else np.array([start])
+    values = np.stack([np.interp(grid, x, y) for x, y in cleaned])
+    return grid, values.mean(axis=0), values.min(axis=0), values.max(axis=0)
+
+
+def _group_curves(group: Group, x_key: str, scale: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    curves = []
+    for run in group.runs:
+        xs, ys = run.curve.get(x_key) or [], run.curve.get("return_mean") or []
+        if xs and len(xs) == len(ys):
+            curves.append((np.asarray(xs, np.float64) / scale, np.asarray(ys, np.float64)))
+    return curves
+
+
+def learning_curves(sweep: Sweep, env: str, path: Path) -> Path | None:
+    """Held-out return during training against real env steps and against wall-clock hours: per preset the mean
+    over seeds (line) and min..max over seeds (band), dashed: the paper's number for that method; None when no
+    run of ``env`` has a curve."""
+    colours = preset_colours(sweep.presets)
+    figure = Figure(figsize=(11, 3.8), layout="constrained")
+    by_steps, by_time = figure.subplots(1, 2)
+    drawn = False
+    for preset in sweep.presets:
+        group = sweep.group(env, preset)
+        if group is None:
+            continue
+        for axes, x_key, scale in ((by_steps, "env_steps", 1.0), (by_time, "wall_time_s", 3600.0)):
+            band = seed_band(_group_curves(group, x_key, scale))
+            if band is None:
+                continue
+            grid, mean, low, high = band
+            label = f"{preset} ({len(group.runs)} seeds)"
+            axes.plot(grid, mean, color=colours[preset], linewidth=1.8, label=label, marker="o" if grid.size == 1
+                      else None)
+            axes.fill_between(grid, low, high, color=colours[preset], alpha=0.18, linewidth=0)
+            drawn = True
+        number = paper_number(env, preset, group.env_id)
+        if number is not None:
+            by_steps.axhline(number.mean, color=colours[preset], linestyle="--", linewidth=1,
+                             label=f"paper {number.method}: {number.mean:.1f}")
+    if not drawn:
+        return None
+    by_steps.set_xlabel("real env steps")
+    by_steps.xaxis.set_major_formatter(EngFormatter(sep=""))
+    by_time.set_xlabel("wall-clock hours")
+    for axes in (by_steps, by_time):
+        axes.set_ylabel("held-out mean return")
+        axes.grid(alpha=0.3)
+    by_steps.legend(fontsize=8, loc="best")
+    figure.suptitle(f"{env}: learning curves (line: mean over seeds, band: min..max over seeds)", fontsize=11)
+    return _save(figure, path)
+
+
+def sub_episode_bars(sweep: Sweep, path: Path, checkpoint: str) -> Path | None:
+    """Per env a panel of grouped bars: sub-episode 1..K on the x axis, one bar per preset = mean over seeds of the
+    run's mean return in that sub-episode, error bar = std over seeds; None when no run has sub-episode returns."""
+    colours = preset_colours(sweep.presets)
+    panels = []
+    for env in sweep.envs:
+        bars = {}
+        for preset in sweep.presets:
+            group = sweep.group(env, preset)
+            sub = group.sub_returns(checkpoint) if group is not None else np.zeros((0, 0))
+            if sub.size:
+                bars[preset] = sub
+        if bars:
+            panels.append((env, bars))
+    if not panels:
+        return None
+    columns = min(len(panels), 3)
+    rows = -(-len(panels) // columns)
+    figure = Figure(figsize=(4.2 * columns, 3.4 * rows), layout="constrained")
+    axes_grid = np.atleast_1d(figure.subplots(rows, columns, squeeze=False)).reshape(-1)
+    for axes, (env, bars) in zip(axes_grid, panels):
+        count = max(sub.shape[1] for sub in bars.values())
+        width = 0.8 / len(bars)
+        for index, (preset, sub) in enumerate(bars.items()):
+            positions = np.arange(sub.shape[1]) + (index - (len(bars) - 1) / 2) * width
+            axes.bar(positions, sub.mean(axis=0), width, yerr=sub.std(axis=0), capsize=3, color=colours[preset],
+                     label=f"{preset} ({sub.shape[0]} seeds)")
+        axes.set_xticks(np.arange(count), [f"sub-episode {k + 1}" for k in range(count)], fontsize=8)
+        axes.set_title(env, fontsize=10)
+        axes.set_ylabel("mean return", fontsize=9)
+        axes.axhline(0.0, color="0.5", linewidth=0.8)
+        axes.grid(axis="y", alpha=0.3)
+        axes.legend(fontsize=7)
+    for axes in axes_grid[len(panels):]:
+        axes.set_visible(False)
+    figure.suptitle(f"return per sub-episode, {checkpoint} checkpoint (bar: mean over seeds, error bar: std)",
+                    fontsize=11)
+    return _save(figure, path)
+
+
+def meta_episode_picture(env_id: str, path: Path, seed: int = 0) -> tuple[Path | None, str]:
+    """The scripted reference policy's meta-episode on one held-out task of ``env_id`` (the pictures of
+    `mamba-rl envs --show`); returns (path, '') or (None, why there is none)."""
+    from mamba_rl.envs.registry import canonical_id
+    from mamba_rl.viz.physics_pictures import draw_physics_meta_episode, has_physics_picture
+
+    try:
+        gym_id = canonical_id(env_id)
+        if has_physics_picture(gym_id):
+            return Path(draw_physics_meta_episode(gym_id, seed, path)["path"]), ""
+        from mamba_rl.viz import plot_meta_episode, scripted_meta_episode
+
+        return plot_meta_episode(scripted_meta_episode(env_id, seed=seed), path), ""
+    except Exception as error:  # a missing simulator extra, an env without a scripted policy: say so, go on
+        return None, f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"
+
+
+def _save(figure: Figure, path: Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=DPI, format="png")
+    return path

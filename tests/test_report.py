@@ -1,0 +1,330 @@
+"""`mamba-rl report`: the statistics, the paper's numbers and the report written from a hand-made evaluated sweep
+(no training: the sweep_eval.json files are written here, per the `evaluate-sweep` schema)."""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.stats import trim_mean
+
+from mamba_rl.cli import main
+from mamba_rl.report.build import build_report
+from mamba_rl.report.figures import seed_band
+from mamba_rl.report.paper import paper_number, paper_numbers, preset_to_method, raw_paper_numbers
+from mamba_rl.report.stats import interquartile_mean, iqm_with_ci, stratified_bootstrap
+from mamba_rl.report.sweep_data import load_sweep
+from mamba_rl.report.tables import (
+    iqm_table,
+    paper_cell,
+    paper_format_table,
+    sub_episode_comparison,
+    sub_episode_sentence,
+)
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+ENV_IDS = {"PRN": "mamba_rl/PRN-v0", "Rooms-3": "mamba_rl/Rooms3-v0"}
+EPISODES = 4
+
+# (env, preset) -> per seed: the best checkpoint's sub-episode means; latest = best - 5 in every sub-episode
+BEST_SUB_MEANS = {
+    ("PRN", "mamba"): [[40.0, 90.0, 95.0], [50.0, 88.0, 92.0], [45.0, 85.0, 99.0]],
+    ("PRN", "dreamer-tune"): [[42.0, 70.0, 72.0], [38.0, 75.0, 71.0]],
+    ("Rooms-3", "mamba"): [[60.0, 80.0], [62.0, 85.0], [58.0, 79.0]],
+    ("Rooms-3", "dreamer-tune"): [[70.0, 60.0], [66.0, 64.0]],  # the 2nd sub-episode does not beat the 1st
+}
+CONVERGED_AT = {("PRN", "mamba"): [12_000, 14_000, None], ("PRN", "dreamer-tune"): [None, None],
+                ("Rooms-3", "mamba"): [18_000, 16_000, 20_000], ("Rooms-3", "dreamer-tune"): [None, 20_000]}
+
+
+def _checkpoint(sub_means: list[float], env_steps: int) -> dict:
+    total = float(sum(sub_means))
+    return {"env_steps": env_steps, "return_mean": total, "return_std": 2.0, "sub_means": sub_means,
+            "sub_stds": [1.0] * len(sub_means), "returns": [total] * EPISODES,
+            "sub_returns": [list(sub_means)] * EPISODES}
+
+
+def _run_record(env: str, preset: str, seed: int, best: list[float]) -> dict:
+    latest = [value - 5.0 for value in best]
+    steps = [0, 5_000, 10_000, 20_000 + 1_000 * seed]  # the seeds' curves end at different steps
+    total = sum(best)
+    return {
+        "run_dir": f"{env}/{preset}/seed_{seed}", "env_id": ENV_IDS[env], "env": env, "preset": preset,
+        "seed": seed, "episodes": EPISODES, "held_out_seed": 1_000_003, "task_set_hash": f"hash-{env}",
+        "num_sub_episodes": len(best),
+        "checkpoints": {"best": _checkpoint(best, 10_000), "latest": _checkpoint(latest, steps[-1])},
+        "curve": {"env_steps": steps, "wall_time_s": [0.0, 900.0, 1800.0, 3600.0 + 60 * seed],
+                  "updates": [0, 50, 100, 200], "return_mean": [0.0, 0.5 * total, total, total - 5.0],
+                  "return_std": [0.0, 1.0, 1.0, 1.0], "sub_means": [[0.0] * len(best)] * 4},
+        "steps_to_convergence": CONVERGED_AT[(env, preset)][seed],
+        "convergence": "first evaluation within 5% of the run's final return",
+        "final_env_steps": steps[-1], "config_steps": 20_000,
+    }
+
+
+def write_sweep(root: Path, best_sub_means: dict = BEST_SUB_MEANS) -> Path:
+    """A sweep directory as `mamba-rl evaluate-sweep` leaves it."""
+    runs, groups = [], []
+    for (env, preset), per_seed in best_sub_means.items():
+        totals = []
+        for seed, best in enumerate(per_seed):
+            record = _run_record(env, preset, seed, best)
+            run_file = root / record["run_dir"] / "eval_sweep.json"
+            run_file.parent.mkdir(parents=True)
+            run_file.write_text(json.dumps(record))
+            index_record = {**record, "path": f"{record['run_dir']}/eval_sweep.json"}
+            for checkpoint in index_record["checkpoints"].values():
+                checkpoint.pop("returns"), checkpoint.pop("sub_returns")
+            runs.append(index_record)
+            totals.append(sum(best))
+        groups.append({"env": env, "env_id": ENV_IDS[env], "preset": preset, "seeds": list(range(len(per_seed))),
+                       "task_set_hash": f"hash-{env}", "best_mean": float(np.mean(totals)),
+                       "best_std": float(np.std(totals)), "latest_mean": float(np.mean(totals)) - 5 * len(best),
+                       "latest_std": float(np.std(totals)), "steps_to_convergence_mean": None,
+                       "steps_to_convergence_std": None, "sub_means": list(np.mean(per_seed, axis=0)),
+                       "final_env_steps": [20_000 + 1_000 * s for s in range(len(per_seed))]})
+    index = {"created": "2024-05-01T12:00:00+00:00", "episodes": EPISODES, "held_out_seed": 1_000_003,
+             "convergence": "first evaluation within 5% of the run's final return", "runs": runs, "groups": groups,
+             "skipped": [{"run_dir": "PRN/mamba/seed_7", "reason": "no best checkpoint"}]}
+    (root / "sweep_eval.json").write_text(json.dumps(index))
+    return root
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    """The report of the fixture sweep, pictures included (built once: the pictures run the scripted policies)."""
+    root = write_sweep(tmp_path_factory.mktemp("sweep"))
+    files = build_report(root, resamples=500)
+    return root, files
+
+
+# ----------------------------------------------------------------------------------------------
+# statistics
+# ----------------------------------------------------------------------------------------------
+
+
+def test_iqm_of_one_to_eight_keeps_the_middle_four():
+    scores = np.arange(1, 9)
+    assert interquartile_mean(scores) == pytest.approx(4.5)  # mean of 3, 4, 5, 6
+    assert interquartile_mean(scores) == pytest.approx(trim_mean(scores, 0.25))
+
+
+def test_iqm_cuts_floor_of_a_quarter_like_scipy():
+    assert interquartile_mean(np.arange(1, 11)) == pytest.approx(5.5)  # floor(2.5) = 2 cut: 3..8 kept
+    assert interquartile_mean([1.0, 2.0, 100.0]) == pytest.approx(103.0 / 3)  # floor(0.75) = 0: the plain mean
+    assert interquartile_mean([5.0, 1.0, 9.0, 7.0]) == pytest.approx(6.0)  # middle two of 1, 5, 7, 9
+    rng = np.random.default_rng(3)
+    for size in (5, 6, 7, 13):
+        values = rng.normal(size=size)
+        assert interquartile_mean(values) == pytest.approx(trim_mean(values, 0.25))
+    rows = np.array([[1.0, 2.0, 3.0, 4.0], [10.0, 0.0, 30.0, 20.0]])
+    np.testing.assert_allclose(interquartile_mean(rows, axis=1), [2.5, 15.0])
+
+
+def test_bootstrap_ci_contains_the_point_estimate():
+    estimate = iqm_with_ci([[1.0, 4.0, 2.0, 8.0, 5.0], [3.0, 9.0, 7.0]], resamples=2000, seed=0)
+    assert estimate.point == pytest.approx(interquartile_mean([1, 4, 2, 8, 5, 3, 9, 7]))
+    assert estimate.low < estimate.point < estimate.high
+    assert estimate.contains(estimate.point)
+    assert iqm_with_ci([[1.0, 4.0, 2.0, 8.0, 5.0], [3.0, 9.0, 7.0]], resamples=2000, seed=0) == estimate
+
+
+def test_constant_scores_give_a_zero_width_ci():
+    estimate = iqm_with_ci([[3.0, 3.0, 3.0], [3.0, 3.0]])
+    assert (estimate.point, estimate.low, estimate.high) == (3.0, 3.0, 3.0)
+
+
+def test_bootstrap_resamples_within_each_stratum():
+    """Each resample keeps two runs per env: pooled {0, 0, 10, 10} always has IQM 5 (a bootstrap that mixed the
+    envs' runs would draw e.g. four 0s)."""
+    estimate = iqm_with_ci([[0.0, 0.0], [10.0, 10.0]], resamples=500)
+    assert (estimate.low, estimate.high) == (5.0, 5.0)
+
+
+def test_percentile_interval_of_two_scores():
+    """The mean of a resample of (1, 2) is 1, 1.5 or 2 (probabilities 1/4, 1/2, 1/4): the 95% interval is [1, 2]."""
+    estimate = stratified_bootstrap([[1.0, 2.0]], statistic=lambda x, axis: np.mean(x, axis=axis), resamples=4000)
+    assert (estimate.point, estimate.low, estimate.high) == (1.5, 1.0, 2.0)
+
+
+# ----------------------------------------------------------------------------------------------
+# the paper's numbers
+# ----------------------------------------------------------------------------------------------
+
+
+def test_paper_numbers_hold_table_one():
+    prn = paper_number("PRN", "mamba")
+    assert (prn.mean, prn.std, prn.steps, prn.steps_counted_twice) == (242.2, 7.9, 2_000_000, True)
+    rooms = paper_number("Rooms-3", "mamba")
+    assert (rooms.mean, rooms.std) == (156.2, 1.7)
+    assert paper_number("whatever", "mamba", env_id="mamba_rl/Rooms3-v0") == rooms  # looked up by Gymnasium id
+    assert paper_number("Reacher-4", "dreamer-tune").std == 0.2
+    assert paper_number("Reacher-2", "rl2").steps is None  # '-' in the paper
+    assert paper_number("EscapeRoom", "hyperx").text == "66.9 ± 6.5"
+    data = raw_paper_numbers()
+    for env in data["table1_envs"]:
+        for method in data["table1_methods"]:
+            assert paper_number(env, data["methods"][method]["preset"]) is not None, (env, method)
+    assert paper_number("PRN", "mamba-fast") is None
+
+
+def test_paper_appendix_numbers_and_method_names():
+    assert paper_number("Rooms-7", "mamba").mean == 73.2 and paper_number("Rooms-8", "mamba").mean == 55.6
+    assert paper_number("HumanoidDir", "mamba").mean == 2405.9
+    assert paper_number("PRN-Wind", "mamba").mean == 224.1
+    assert paper_number("VisualReacher", "mamba").mean == 215.6
+    assert paper_number("PandaReacher", "mamba").mean == 137.6
+    assert (paper_number("Rooms-4", "varibad-local").mean, paper_number("Rooms-5", "varibad-local").mean) == (88.1,
+                                                                                                              15.1)
+    assert paper_number("HumanoidDir", "hyperx") is None  # '-' in the paper
+    assert paper_cell("PandaReacher", "mamba_rl/PandaReacher-v0", "mamba").small == [
+        "trained ~20M paper steps (≈10M real)"]  # the paper gives its training length there
+    assert paper_cell("Rooms-7", "mamba_rl/Rooms7-v0", "dreamer-vanilla").text == "—"
+    mapping = preset_to_method()
+    assert mapping["dreamer-tune"] == "Dreamer-Tune" and mapping["dreamer-vanilla"] == "Dreamer-Vanilla"
+    assert {"rl2", "varibad", "varibad-local", "hyperx", "mamba"} <= set(mapping)
+    assert len({(n.env, n.method) for n in paper_numbers()}) == len(paper_numbers())  # no duplicate entries
+
+
+def test_paper_numbers_are_package_data():
+    pyproject = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())
+    assert "paper_numbers.json" in pyproject["tool"]["setuptools"]["package-data"]["mamba_rl.report"]
+
+
+# ----------------------------------------------------------------------------------------------
+# tables and sentences
+# ----------------------------------------------------------------------------------------------
+
+
+def test_table_cell_shows_mean_and_std_over_seeds_of_the_best_checkpoint(tmp_path):
+    sweep = load_sweep(write_sweep(tmp_path))
+    table = paper_format_table(sweep)
+    assert table.header == ["env", "dreamer-tune (ours)", "paper: Dreamer-Tune", "mamba (ours)", "paper: MAMBA"]
+    prn = next(row for row in table.rows if row[0] == "PRN")
+    totals = np.array([sum(seed) for seed in BEST_SUB_MEANS[("PRN", "mamba")]])  # 225, 230, 229
+    assert prn[3].text == f"{totals.mean():.1f} ± {totals.std():.1f}" == "228.0 ± 2.2"
+    assert prn[3].small == ["converged at 13.0k ± 1.0k steps (2/3 seeds)"]
+    assert prn[4].text == "242.2 ± 7.9" and prn[4].small == ["~2M paper steps (≈1M real)"]
+    assert prn[1].small == ["not converged in 21k steps (0/2 seeds)"]
+
+
+def test_a_sweep_evaluated_at_latest_only_reports_latest(tmp_path):
+    root = write_sweep(tmp_path)
+    index = json.loads((root / "sweep_eval.json").read_text())
+    for run in index["runs"]:
+        del run["checkpoints"]["best"]
+    (root / "sweep_eval.json").write_text(json.dumps(index))
+    sweep = load_sweep(root)
+    assert (sweep.checkpoints, sweep.main_checkpoint) == (["latest"], "latest")
+    prn = next(row for row in paper_format_table(sweep).rows if row[0] == "PRN")
+    assert prn[3].text == "213.0 ± 2.2"  # best - 5 in each of the 3 sub-episodes
+
+
+def test_iqm_table_per_env_and_normalised_across_envs(tmp_path):
+    sweep = load_sweep(write_sweep(tmp_path))
+    table = iqm_table(sweep, resamples=300)
+    rooms = next(row for row in table.rows if row[0] == "Rooms-3")
+    assert rooms[2].text == f"{np.mean([140.0, 147.0, 137.0]):.1f}"  # 3 seeds: the IQM is the plain mean
+    pooled = table.rows[-1]
+    assert pooled[0].text == "all envs, normalised"
+    mamba = [sum(s) / 242.2 for s in BEST_SUB_MEANS[("PRN", "mamba")]] + [
+        sum(s) / 156.2 for s in BEST_SUB_MEANS[("Rooms-3", "mamba")]]
+    assert pooled[2].text == f"{interquartile_mean(mamba):.3f}"
+
+
+def test_sub_episode_sentence_when_the_second_beats_the_first(tmp_path):
+    sweep = load_sweep(write_sweep(tmp_path))
+    sentence = sub_episode_sentence(sweep, "PRN")
+    assert sentence.startswith("PRN: yes, the 2nd sub-episode beats the 1st for every preset")
+    assert "mamba 87.7 vs 45.0 (3/3 seeds)" in sentence
+    comparison = sub_episode_comparison(sweep.group("PRN", "mamba"), "best")
+    assert comparison["beats"] and comparison["first"] == pytest.approx(45.0)
+
+
+def test_sub_episode_sentence_when_the_second_does_not_beat_the_first(tmp_path):
+    no_gain = {key: value for key, value in BEST_SUB_MEANS.items() if key[1] == "dreamer-tune"}
+    sweep = load_sweep(write_sweep(tmp_path, no_gain | {("PRN", "dreamer-tune"): [[50.0, 40.0, 1.0]] * 2}))
+    assert sub_episode_sentence(sweep, "Rooms-3").startswith(
+        "Rooms-3: no, the 2nd sub-episode does not beat the 1st for any preset")
+    assert "dreamer-tune 62.0 vs 68.0 (0/2 seeds)" in sub_episode_sentence(sweep, "Rooms-3")
+    mixed = load_sweep(write_sweep(tmp_path / "mixed"))
+    assert sub_episode_sentence(mixed, "Rooms-3").startswith(
+        "Rooms-3: the 2nd sub-episode beats the 1st for mamba but not for dreamer-tune")
+
+
+def test_seed_band_interpolates_onto_the_common_range():
+    grid, mean, low, high = seed_band([(np.array([0.0, 10.0]), np.array([0.0, 10.0])),
+                                       (np.array([0.0, 5.0, 20.0]), np.array([0.0, 20.0, 20.0]))], points=11)
+    assert grid[0] == 0.0 and grid[-1] == 10.0  # where both seeds have data
+    assert mean[grid == 5.0][0] == pytest.approx((5.0 + 20.0) / 2)
+    assert (low[grid == 5.0][0], high[grid == 5.0][0]) == (5.0, 20.0)
+    assert seed_band([(np.array([0.0, 1.0]), np.array([1.0, 2.0])), (np.array([2.0, 3.0]), np.ones(2))]) is None
+
+
+# ----------------------------------------------------------------------------------------------
+# the written report
+# ----------------------------------------------------------------------------------------------
+
+
+def test_report_writes_markdown_with_image_files(report):
+    root, files = report
+    assert files.markdown == root / "report.md" and files.html == root / "report.html"
+    text = files.markdown.read_text(encoding="utf-8")
+    links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
+    assert {"report_files/curves_PRN.png", "report_files/sub_episodes.png",
+            "report_files/meta_episode_Rooms-3.png"} <= set(links)
+    for link in links:
+        assert (root / link).read_bytes().startswith(PNG_SIGNATURE)
+    for expected in ("hash-PRN", "held-out seed 1000003", "4 episodes", "228.0 ± 2.2", "242.2 ± 7.9",
+                     "PRN/mamba/seed_7", "no best checkpoint", "first evaluation within 5%", "twice",
+                     "Rooms belief picture", "not available yet"):
+        assert expected in text, expected
+
+
+def test_report_html_is_self_contained(report):
+    _, files = report
+    page = files.html.read_text(encoding="utf-8")
+    assert not re.search(r"""(src|href)\s*=\s*["']?\s*(https?:)?//""", page, flags=re.I)
+    assert "<script" not in page.lower()
+    images = re.findall(r"<img\b[^>]*>", page)
+    assert len(images) >= 5  # 2 curves, the sub-episode bars, 2 pictures
+    for tag in images:
+        source = re.search(r'src="([^"]*)"', tag).group(1)
+        assert source.startswith("data:image/png;base64,")
+        assert base64.b64decode(source.split(",", 1)[1], validate=True).startswith(PNG_SIGNATURE)
+    assert "228.0 ± 2.2" in page and "Rooms-3: the 2nd sub-episode beats the 1st for mamba" in page
+
+
+def test_cli_report_without_pictures(tmp_path, capsys):
+    root = write_sweep(tmp_path / "sweep")
+    assert main(["report", str(root), "--no-pictures", "--out", str(tmp_path / "out" / "r")]) == 0
+    assert (tmp_path / "out" / "r.md").is_file() and (tmp_path / "out" / "r.html").is_file()
+    assert "Not drawn (`--no-pictures`)" in (tmp_path / "out" / "r.md").read_text(encoding="utf-8")
+    assert not list((tmp_path / "out" / "r_files").glob("meta_episode_*"))
+    assert "r.html" in capsys.readouterr().out
+
+
+def test_cli_report_of_an_unevaluated_sweep(tmp_path, capsys):
+    assert main(["report", str(tmp_path)]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and f"mamba-rl evaluate-sweep {tmp_path}" in error
+    assert not (tmp_path / "report.md").exists()
+
+
+def test_a_group_that_evaluate_sweep_skipped_is_not_averaged(tmp_path):
+    root = write_sweep(tmp_path)
+    index = json.loads((root / "sweep_eval.json").read_text())
+    index["groups"] = [g for g in index["groups"] if (g["env"], g["preset"]) != ("PRN", "dreamer-tune")]
+    index["skipped"].append({"run_dir": "PRN/dreamer-tune", "reason": "runs scored on different task sets",
+                             "kind": "group"})
+    (root / "sweep_eval.json").write_text(json.dumps(index))
+    sweep = load_sweep(root)
+    assert sweep.group("PRN", "dreamer-tune") is None
+    assert sweep.group("PRN", "mamba") is not None
+    markdown = build_report(root, resamples=100, pictures=False).markdown.read_text(encoding="utf-8")
+    assert "runs scored on different task sets" in markdown
