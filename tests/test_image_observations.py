@@ -105,6 +105,28 @@ def test_conv_encoder_and_decoder_shapes(shape, stages, grid):
     assert decoder.loss(jnp.zeros((2, 5, 10)), images).shape == (2, 5)
 
 
+def test_conv_chunks_give_the_same_values_and_gradients():
+    """conv_chunk only changes how many frames the convs take at a time (and what the backward pass keeps): the
+    embeddings, the decoder's losses and every gradient match the all-at-once networks, a short last chunk too."""
+    images = jnp.asarray(np.random.default_rng(0).integers(0, 256, (3, 7, 16, 16, 3)), jnp.uint8)  # 21 frames
+    feat = jnp.asarray(np.random.default_rng(1).normal(size=(3, 7, 10)), jnp.float32)
+    results = []
+    for chunk in (0, 4):
+        encoder = ImageEncoder((16, 16, 3), depth=4, chunk=chunk, rngs=nnx.Rngs(0))
+        decoder = ImageDecoder(10, (16, 16, 3), depth=4, chunk=chunk, rngs=nnx.Rngs(1))
+
+        def objective(encoder, decoder):
+            embed, losses = encoder(images), decoder.loss(feat, images)  # [3, 7, E], [3, 7]
+            return jnp.sum(embed * jnp.arange(embed.shape[-1])) * 1e-3 + jnp.sum(losses * jnp.arange(7)), (embed,
+                                                                                                            losses)
+
+        (_, outputs), grads = nnx.value_and_grad(objective, argnums=(0, 1), has_aux=True)(encoder, decoder)
+        results.append(jax.tree_util.tree_leaves((outputs, nnx.state(grads[0]), nnx.state(grads[1]))))
+    assert len(results[0]) == len(results[1]) > 4
+    for whole, chunked in zip(*results):
+        np.testing.assert_allclose(chunked, whole, rtol=1e-4, atol=1e-5 * float(jnp.max(jnp.abs(whole))))
+
+
 def test_image_size_not_divisible_is_refused():
     with pytest.raises(ValueError, match="not divisible"):
         image_stages((84, 84, 3))

@@ -42,6 +42,9 @@ class Config:
     encoder_layers: int = _f(4, "layers of the vector encoder and decoder MLPs")
     encoder_units: int = _f(512, "units of the vector encoder and decoder MLPs")
     cnn_depth: int = _f(32, "channels of the first image-encoder conv (doubling per stage, 64x64 -> 4x4; image envs)")
+    conv_chunk: int = _f(512, "image frames the conv encoder / decoder take at a time, each chunk recomputed in the "
+                         "backward pass (0: all B x T at once): the same values, update memory bounded by the chunk "
+                         "instead of the sequence length; each chunk's forward pass runs twice (image envs)")
     compute_dtype: str = _f("float32", "matmul dtype: float32 (the MAMBA reference) or bfloat16 (DreamerV3's "
                             "default, for GPUs: slower on the 2-core CPU); parameters, norms, distributions and "
                             "losses stay float32", choices=("float32", "bfloat16"))
@@ -283,7 +286,7 @@ def validate(config: Config) -> None:
     for name in positive:
         if getattr(config, name) <= 0:
             raise ConfigError(f"{name} must be > 0, got {getattr(config, name)!r}")
-    non_negative = ["wm_indices", "imag_starts", "wm_horizon_steps", "prefill_episodes", "pretrain_updates",
+    non_negative = ["wm_indices", "imag_starts", "conv_chunk", "wm_horizon_steps", "prefill_episodes", "pretrain_updates",
                     "free_bits", "dyn_scale", "rep_scale", "actor_entropy", "train_ratio", "slow_critic_reg"]
     for name in non_negative:
         if getattr(config, name) < 0:

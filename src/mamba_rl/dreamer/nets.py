@@ -159,6 +159,24 @@ def image_stages(image_shape: tuple[int, int, int]) -> int:
     return stages
 
 
+def map_frames(fn, frames, chunk: int):
+    """fn over the leading axis of `frames` (an array or a tuple of arrays [N, ...]), `chunk` frames at a time with
+    each chunk recomputed in the backward pass (jax.checkpoint), or all at once when chunk is 0 or >= N. The same
+    values; the activations held for the backward pass are a chunk's instead of N frames'."""
+    count = jax.tree_util.tree_leaves(frames)[0].shape[0]
+    if not chunk or count <= chunk:
+        return fn(frames)
+    chunks = -(-count // chunk)
+    pad = chunks * chunk - count  # zero frames that fill the last chunk, dropped after
+
+    def split(x):  # [N, ...] -> [chunks, chunk, ...]
+        return jnp.pad(x, [(0, pad)] + [(0, 0)] * (x.ndim - 1)).reshape(chunks, chunk, *x.shape[1:])
+
+    # a loop (not unrolled chunks, which XLA schedules side by side): one chunk's activations live at a time
+    out = jax.lax.map(jax.checkpoint(fn), jax.tree_util.tree_map(split, frames))
+    return jax.tree_util.tree_map(lambda y: y.reshape(chunks * chunk, *y.shape[2:])[:count], out)
+
+
 class NormConv(nnx.Module):
     """Conv 4x4 stride 2 (or its transpose) -> LayerNorm over channels -> SiLU, the DreamerV3 conv layer."""
 
@@ -176,7 +194,7 @@ class NormConv(nnx.Module):
 class ImageEncoder(nnx.Module):
     """uint8 images [..., H, W, C] -> (pixels / 255 - 0.5) -> stride-2 convs (depth, 2 depth, ...) -> flat embedding."""
 
-    def __init__(self, image_shape: tuple[int, int, int], depth: int, *, init: str = "reference",
+    def __init__(self, image_shape: tuple[int, int, int], depth: int, *, chunk: int = 0, init: str = "reference",
                  dtype=jnp.float32, rngs: nnx.Rngs):
         height, width, channels = image_shape
         stages = image_stages(image_shape)
@@ -185,20 +203,25 @@ class ImageEncoder(nnx.Module):
                                for a, b in zip(sizes[:-1], sizes[1:])])
         self.image_shape = tuple(image_shape)
         self.embed_dim = (height // 2**stages) * (width // 2**stages) * sizes[-1]
+        self.chunk = chunk  # frames per chunk (0: all at once), see `map_frames`
 
     def __call__(self, image: jax.Array) -> jax.Array:
         lead = image.shape[:-3]
-        x = image.reshape(-1, *self.image_shape).astype(jnp.float32) / 255.0 - 0.5  # [N, H, W, C]
+        embed = map_frames(self._embed, image.reshape(-1, *self.image_shape), self.chunk)  # [N, E]
+        return embed.reshape(*lead, self.embed_dim)
+
+    def _embed(self, image: jax.Array) -> jax.Array:
+        x = image.astype(jnp.float32) / 255.0 - 0.5  # [N, H, W, C]
         for conv in self.convs:
             x = conv(x)
-        return x.reshape(*lead, self.embed_dim)
+        return x.reshape(x.shape[0], self.embed_dim)
 
 
 class ImageDecoder(nnx.Module):
     """Latent features -> linear to the smallest grid -> transposed stride-2 convs -> pixels / 255 - 0.5."""
 
-    def __init__(self, feat_dim: int, image_shape: tuple[int, int, int], depth: int, *, init: str = "reference",
-                 dtype=jnp.float32, rngs: nnx.Rngs):
+    def __init__(self, feat_dim: int, image_shape: tuple[int, int, int], depth: int, *, chunk: int = 0,
+                 init: str = "reference", dtype=jnp.float32, rngs: nnx.Rngs):
         height, width, channels = image_shape
         stages = image_stages(image_shape)
         self.grid = (height // 2**stages, width // 2**stages, depth * 2 ** (stages - 1))  # (h, w, channels)
@@ -212,6 +235,7 @@ class ImageDecoder(nnx.Module):
         self.out = nnx.ConvTranspose(sizes[-1], channels, kernel_size=(4, 4), strides=(2, 2), padding="SAME",
                                      dtype=dtype, rngs=rngs, **last_init)
         self.image_shape = tuple(image_shape)
+        self.chunk = chunk  # frames per chunk in `loss` (0: all at once), see `map_frames`
 
     def __call__(self, feat: jax.Array) -> jax.Array:
         lead = feat.shape[:-1]
@@ -222,16 +246,23 @@ class ImageDecoder(nnx.Module):
 
     def loss(self, feat: jax.Array, image: jax.Array) -> jax.Array:
         """[..., F], uint8 [..., H, W, C] -> [...]: squared error summed over pixels and channels."""
-        target = image.astype(jnp.float32) / 255.0 - 0.5
-        return jnp.sum((self(feat) - target) ** 2, (-3, -2, -1))
+        lead = feat.shape[:-1]
+
+        def frame_losses(pair):
+            feat, image = pair
+            target = image.astype(jnp.float32) / 255.0 - 0.5
+            return jnp.sum((self(feat) - target) ** 2, (-3, -2, -1))
+
+        pairs = (feat.reshape(-1, feat.shape[-1]), image.reshape(-1, *self.image_shape))
+        return map_frames(frame_losses, pairs, self.chunk).reshape(lead)
 
 
 class ImageVectorEncoder(nnx.Module):
     """An image env's observation {"vector": [..., D], "image": uint8 [..., H, W, C]} -> concatenated embeddings."""
 
     def __init__(self, image_shape: tuple[int, int, int], vector_dim: int, depth: int, layers: int, units: int,
-                 *, init: str = "reference", dtype=jnp.float32, rngs: nnx.Rngs):
-        self.image = ImageEncoder(image_shape, depth, init=init, dtype=dtype, rngs=rngs)
+                 *, chunk: int = 0, init: str = "reference", dtype=jnp.float32, rngs: nnx.Rngs):
+        self.image = ImageEncoder(image_shape, depth, chunk=chunk, init=init, dtype=dtype, rngs=rngs)
         self.vector = (VectorEncoder(vector_dim, layers, units, init=init, dtype=dtype, rngs=rngs)
                        if vector_dim else None)
         self.embed_dim = self.image.embed_dim + (units if vector_dim else 0)
@@ -245,8 +276,8 @@ class ImageVectorDecoder(nnx.Module):
     """Latent features -> both parts of an image env's observation; the loss sums the two squared errors."""
 
     def __init__(self, feat_dim: int, image_shape: tuple[int, int, int], vector_dim: int, depth: int, layers: int,
-                 units: int, *, init: str = "reference", dtype=jnp.float32, rngs: nnx.Rngs):
-        self.image = ImageDecoder(feat_dim, image_shape, depth, init=init, dtype=dtype, rngs=rngs)
+                 units: int, *, chunk: int = 0, init: str = "reference", dtype=jnp.float32, rngs: nnx.Rngs):
+        self.image = ImageDecoder(feat_dim, image_shape, depth, chunk=chunk, init=init, dtype=dtype, rngs=rngs)
         self.vector = (VectorDecoder(feat_dim, vector_dim, layers, units, init=init, dtype=dtype, rngs=rngs)
                        if vector_dim else None)
 

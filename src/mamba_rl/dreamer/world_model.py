@@ -37,7 +37,7 @@ class WorldModel(nnx.Module):
             self.encoder = VectorEncoder(obs_dim, c.encoder_layers, c.encoder_units, **kw)
         else:
             self.encoder = ImageVectorEncoder(image_shape, obs_dim, c.cnn_depth, c.encoder_layers, c.encoder_units,
-                                              **kw)
+                                              chunk=c.conv_chunk, **kw)
         self.rssm = RSSM(self.encoder.embed_dim, action_dim, deter=c.deter, hidden=c.hidden, stoch=c.stoch,
                          classes=c.classes, unimix=c.unimix, **kw)
 
@@ -46,7 +46,7 @@ class WorldModel(nnx.Module):
                 decoder = VectorDecoder(in_dim, obs_dim, c.encoder_layers, c.encoder_units, **kw)
             else:
                 decoder = ImageVectorDecoder(in_dim, image_shape, obs_dim, c.cnn_depth, c.encoder_layers,
-                                             c.encoder_units, **kw)
+                                             c.encoder_units, chunk=c.conv_chunk, **kw)
             reward = MLP(reward_dim, c.head_layers, c.units, c.bins, outscale=0.0, **kw)
             cont = MLP(in_dim, c.head_layers, c.units, 1, **kw)
             return decoder, reward, cont
