@@ -85,8 +85,7 @@ def paper_format_table(sweep: Sweep, checkpoint: str | None = None) -> Table:
             if group is None:
                 row.append(Cell("—", ["not run"]))
             else:
-                row.append(Cell(mean_std_text(group.returns(checkpoint)), [convergence_text(group)]
-                                + task_set_warning(group)))
+                row.append(Cell(mean_std_text(group.returns(checkpoint)), [convergence_text(group)]))
             if preset in with_paper:
                 row.append(paper_cell(env, sweep.env_id(env), preset))
         rows.append(row)
@@ -94,12 +93,6 @@ def paper_format_table(sweep: Sweep, checkpoint: str | None = None) -> Table:
                "checkpoint; below it the real env steps to convergence. Paper: its mean ± std over 4 seeds and "
                "its steps to convergence as it counts them.")
     return Table(header, rows, caption)
-
-
-def task_set_warning(group: Group) -> list[str]:
-    """A warning line when the group's runs were scored on different held-out task sets."""
-    hashes = {run.record.get("task_set_hash") for run in group.runs}
-    return [f"runs scored on {len(hashes)} different task sets"] if len(hashes) > 1 else []
 
 
 def checkpoint_table(sweep: Sweep, checkpoint: str) -> Table:
