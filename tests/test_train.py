@@ -352,7 +352,7 @@ def test_compile_ahead_compiles_once_and_the_jitted_call_reuses_it():
         traces.append(1)  # runs only when JAX traces (compiles) the function
         return x * 2 + y
 
-    display, compiled = _Display(None, enabled=False), set()
+    display, compiled = _Display(None, False), set()
     args = (jnp.ones(3), jnp.zeros(3))
     compile_ahead(update, args, compiled, display)
     compile_ahead(update, args, compiled, display)  # the same shapes: nothing to do

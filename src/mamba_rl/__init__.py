@@ -5,13 +5,50 @@ Python API:
     train(config, run_dir, resume=False, progress=True) -> final evaluation summary
     load_policy(run_dir, checkpoint="best") -> Policy (with .act(obs, is_first))
     evaluate_policy(policy, episodes=1000, seed=...) -> EvalResult (.returns, .sub_returns, .summary())
+
+The names are imported on first use (PEP 562), so that `import mamba_rl` (and `mamba-rl --help`) does not load JAX.
 """
+
+from __future__ import annotations
+
+import importlib
+import sys
+import types
+from typing import Any
 
 __version__ = "0.1.0"
 
-from mamba_rl.config import Config, ConfigError, make_config  # noqa: E402
-from mamba_rl.evaluate import EvalResult, Policy, evaluate_policy, load_policy  # noqa: E402
-from mamba_rl.train import Trainer, TrainingDiverged, train  # noqa: E402
+_HOMES = {
+    "Config": "mamba_rl.config", "ConfigError": "mamba_rl.config", "make_config": "mamba_rl.config",
+    "EvalResult": "mamba_rl.evaluate", "Policy": "mamba_rl.evaluate", "evaluate_policy": "mamba_rl.evaluate",
+    "load_policy": "mamba_rl.evaluate",
+    "Trainer": "mamba_rl.train", "TrainingDiverged": "mamba_rl.train", "train": "mamba_rl.train",
+}
 
 __all__ = ["Config", "ConfigError", "make_config", "train", "Trainer", "TrainingDiverged", "load_policy",
            "evaluate_policy", "Policy", "EvalResult"]
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _HOMES:
+        raise AttributeError(f"module 'mamba_rl' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_HOMES[name]), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(list(globals()) + list(_HOMES))
+
+
+class _Package(types.ModuleType):
+    """Keeps the name `train` bound to the function: importing the submodule `mamba_rl.train` would otherwise
+    rebind the package attribute to the module (the submodule stays reachable through sys.modules)."""
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name == "train" and isinstance(value, types.ModuleType):
+            return
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package

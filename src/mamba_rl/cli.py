@@ -1,22 +1,31 @@
-"""Command line: `mamba-rl train | eval | envs | bench | sweep | evaluate-sweep | report`."""
+"""Command line: `mamba-rl train | eval | plot | envs | bench | sweep | evaluate-sweep | report`.
+
+Parsing (and `--help`) imports no JAX: each command imports what it needs when it runs."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
+import textwrap
 from pathlib import Path
 
 from mamba_rl import sweep, sweep_eval
-from mamba_rl.config import PRESETS, ConfigError, describe_fields, make_config, parse_overrides
+from mamba_rl.config import PRESETS, ConfigError, describe_fields, load_config_file, make_config, parse_overrides
 from mamba_rl.report import command as report_command
 
+DEFAULT_PICTURES_DIR = "runs/pictures"  # where `envs --show` writes unless told (runs/ is where runs go)
+
 EPILOG_TRAIN = """examples:
+  mamba-rl train --env PRN --preset mamba-tiny --logdir runs/quick   # a first run: minutes on a laptop CPU
   mamba-rl train --env PRN --preset mamba --steps 100000 --logdir runs/prn
-  mamba-rl train --env PRN --preset dreamer-tune --set batch_size=8 --set env_kwargs.goal_radius=0.5
+  mamba-rl train --env PRN --preset dreamer-tune --set batch_size=8 --set env_kwargs.goal_radius=0.5 --logdir runs/tune
   mamba-rl train --logdir runs/prn --resume --steps 200000     # continue a stopped run
   mamba-rl train --env PRN --seeds 0,1,2,3 --logdir runs/prn4   # 4 seeds in one process: runs/prn4/seed_N
-  mamba-rl train --help-config                                 # every config field with its meaning
+  mamba-rl train --config runs/prn/config.json --set seed=1 --logdir runs/prn-seed1   # a saved config, changed
+  mamba-rl train --env mymodule:MyEnv-v0 --logdir runs/mine    # your env: mymodule.py in this directory
+  mamba-rl train --help-config --env PRN --preset mamba        # every config field, with this run's values
 """
 
 
@@ -25,33 +34,39 @@ def _train(args: argparse.Namespace) -> int:
     from mamba_rl.train import TrainingDiverged, train
 
     if args.help_config:
-        print(describe_fields())
+        config = _requested_config(args)
+        print(f"config fields with the values of --env {config.env_id} --preset {config.preset}"
+              f"{' and the given --config / --set' if args.config or args.set else ''}:")
+        print(describe_fields(config))
         return 0
     if args.logdir is None:
         raise SystemExit("mamba-rl train: --logdir DIR is required (where the run is written)")
     if args.seeds is not None and args.seed is not None:
         raise SystemExit("mamba-rl train: give --seed N (one run in LOGDIR) or --seeds A,B,... (LOGDIR/seed_N), "
                          "not both")
-    overrides = parse_overrides(args.set or [])
-    for name in ("steps", "seed"):
-        if getattr(args, name) is not None:
-            overrides[name] = getattr(args, name)
+    if args.wandb:
+        from mamba_rl.logger import WANDB_INSTALL_HINT, wandb_available
+
+        if not wandb_available():
+            print(f"error: --wandb {args.wandb} needs Weights & Biases: {WANDB_INSTALL_HINT}", file=sys.stderr)
+            return 2
+    overrides = _overrides(args)
     run_dirs = [Path(args.logdir)] if args.seeds is None else seed_run_dirs(args.logdir, args.seeds)
     if args.resume:
         for run_dir in run_dirs:
             if not (run_dir / "config.json").exists():
                 raise SystemExit(f"mamba-rl train --resume: {run_dir} holds no run to resume (no config.json)")
-        if set(overrides) - {"steps"}:
+        if set(overrides) - {"steps"} or args.env or args.preset or args.config:
             raise SystemExit("mamba-rl train --resume keeps the run's saved config; only --steps may change")
         config = None if args.steps is None else args.steps  # the saved config, with an optional new budget
     else:
-        config = make_config(args.preset, args.env, overrides)
+        config = _requested_config(args)
+    progress = "lines" if args.no_progress else True
     try:
         if args.seeds is None:
-            summaries = [train(config, args.logdir, resume=args.resume, progress=not args.no_progress)]
+            summaries = [train(config, args.logdir, resume=args.resume, progress=progress)]
         else:
-            summaries = train_seeds(config, args.seeds, args.logdir, resume=args.resume,
-                                    progress=not args.no_progress)
+            summaries = train_seeds(config, args.seeds, args.logdir, resume=args.resume, progress=progress)
     except TrainingDiverged as error:
         print(f"error: {error}", file=sys.stderr)
         return 3
@@ -67,11 +82,47 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _overrides(args: argparse.Namespace) -> dict:
+    """The config fields the command line gives: --config FILE, then --set on top, then --steps / --seed /
+    --wandb."""
+    overrides = load_config_file(args.config) if args.config else {}
+    for key, value in parse_overrides(args.set or []).items():
+        if key == "env_kwargs":
+            overrides["env_kwargs"] = {**overrides.get("env_kwargs", {}), **value}
+        else:
+            overrides[key] = value
+    for name in ("steps", "seed", "wandb"):
+        if getattr(args, name) is not None:
+            overrides[name] = getattr(args, name)
+    return overrides
+
+
+def _requested_config(args: argparse.Namespace):
+    """The Config a fresh run of these arguments gets: --env and --preset, else the --config file's env_id and
+    preset, else PRN and mamba; then the file's fields and the overrides."""
+    overrides = _overrides(args)
+    env_id = args.env or overrides.pop("env_id", None) or "PRN"
+    preset = args.preset or overrides.pop("preset", None) or "mamba"
+    overrides.pop("env_id", None)
+    overrides.pop("preset", None)
+    return make_config(preset, env_id, overrides)
+
+
 def _eval(args: argparse.Namespace) -> int:
     from mamba_rl.evaluate import HELD_OUT_SEED, evaluate_policy, load_policy
 
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    if args.out is not None and not args.show:
+        raise ValueError("--out applies to --show only")
+    seed = HELD_OUT_SEED if args.seed is None else args.seed
     policy = load_policy(args.run_dir, args.checkpoint)
-    result = evaluate_policy(policy, args.episodes, HELD_OUT_SEED if args.seed is None else args.seed)
+    columns = (TextColumn(f"evaluating {args.episodes} held-out tasks"), BarColumn(), TimeElapsedColumn(),
+               TimeRemainingColumn())
+    with Progress(*columns, transient=True) as progress:
+        task = progress.add_task("eval", total=None)
+        result = evaluate_policy(policy, args.episodes, seed,
+                                 on_progress=lambda done, total: progress.update(task, completed=done, total=total))
     summary = result.summary()
     _print_summary(summary, f"{args.run_dir} [{args.checkpoint}] on {args.episodes} held-out tasks")
     out = Path(args.output) if args.output else Path(args.run_dir) / f"eval_{args.checkpoint}.json"
@@ -79,14 +130,35 @@ def _eval(args: argparse.Namespace) -> int:
                                "returns": result.returns.tolist(),  # [n]
                                "sub_returns": result.sub_returns.tolist()}, indent=2))  # [n][K]
     print(f"written to {out}")
+    if args.show:
+        from mamba_rl.viz.policy_pictures import draw_policy_meta_episode
+
+        out_dir = Path(args.out) if args.out else Path(args.run_dir) / "pictures"
+        drawn = draw_policy_meta_episode(policy, out_dir, seed, name=f"meta_episode_{args.checkpoint}")
+        print(f"meta-episode on the first held-out task: return {drawn['return']:.2f} (sub-episodes: "
+              f"{', '.join(f'{r:.2f}' for r in drawn['sub_episode_returns'])})")
+        print(f"picture written to {drawn['picture']}")
+        if drawn["gif"] is not None:
+            print(f"the agent's view written to {drawn['gif']}")
+    return 0
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from mamba_rl.plot import plot_runs
+
+    path, skipped = plot_runs(args.run_dirs, args.out)
+    for label in skipped:
+        print(f"note: {label} has no evaluation yet; left out", file=sys.stderr)
+    print(f"written to {path}")
     return 0
 
 
 def _print_summary(summary: dict, title: str) -> None:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
-    table = Table(title=title)
+    table = Table(title=escape(title))
     table.add_column("return")
     table.add_column("mean", justify="right")
     table.add_column("std", justify="right")
@@ -106,23 +178,51 @@ def _envs(args: argparse.Namespace) -> int:
 
     if args.show is not None:
         return _show_meta_episode(args)
-    if args.output is not None or args.seed is not None:
-        raise ValueError("--output and --seed apply to --show ID only")
+    if args.output is not None or args.seed is not None or args.out is not None:
+        raise ValueError("--output, --out and --seed apply to --show ID only")
     rows = list_envs()
     if args.json:
         print(json.dumps(rows, indent=2, default=str))
         return 0
-    table = Table(title="mamba-rl environments")
-    table.add_column("id", no_wrap=True)
-    table.add_column("alias", no_wrap=True)
-    for column in ("observation", "action", "T x K", "description"):
-        table.add_column(column)
-    for row in rows:
-        table.add_row(row["id"], row.get("alias", ""), str(row["observation_space"]), str(row["action_space"]),
-                      f"{row['T']} x {row['K']}", row.get("description", ""))
-    Console().print(table)
-    print("Any registered Gymnasium id whose env implements sample_task(rng) / set_task(task) works too.")
+    console = Console()
+    if console.width >= WIDE_TABLE_COLUMNS:
+        table = Table(title="mamba-rl environments")
+        table.add_column("id", no_wrap=True)
+        table.add_column("alias", no_wrap=True)
+        table.add_column("observation", no_wrap=True)
+        table.add_column("action", no_wrap=True)
+        table.add_column("T x K", no_wrap=True)
+        table.add_column("description")
+        for row in rows:
+            table.add_row(row["id"], row.get("alias", ""), short_space(row["observation_space"]),
+                          short_space(row["action_space"]), f"{row['T']} x {row['K']}", row.get("description", ""))
+        console.print(table)
+    else:  # a narrow terminal: one short block per environment, nothing broken mid-word
+        width = max(console.width, 40)
+        for row in rows:
+            print(f"{row['id']} (alias {row.get('alias', '-')}), T x K = {row['T']} x {row['K']}")
+            print(f"    observation {short_space(row['observation_space'])}, action {short_space(row['action_space'])}")
+            print(textwrap.fill(row.get("description", ""), width - 1, initial_indent="    ",
+                                subsequent_indent="    ", break_long_words=False, break_on_hyphens=False))
+    print(textwrap.fill(ENVS_NOTE, max(console.width, 40) - 1, break_long_words=False, break_on_hyphens=False))
     return 0
+
+
+WIDE_TABLE_COLUMNS = 140  # narrower terminals get the environments as blocks of lines instead of a table
+
+
+def short_space(text: str) -> str:
+    """A Gymnasium space's text, shortened: 'Box(-inf, inf, (2,), float32)' -> 'float32[2]',
+    'Box(0, 255, (64, 64, 3), uint8)' -> 'uint8[64,64,3]'; anything else unchanged."""
+    box = re.fullmatch(r"Box\(.*, \(([\d, ]*)\), (\w+)\)", str(text).strip())
+    if box is None:
+        return str(text)
+    shape = ",".join(part.strip() for part in box.group(1).split(",") if part.strip())
+    return f"{box.group(2)}[{shape}]"
+
+
+ENVS_NOTE = ("Any registered Gymnasium id whose env implements sample_task(rng) / set_task(task) works too; "
+             "module:Env-v0 imports module.py from the current directory first.")
 
 
 def _show_meta_episode(args: argparse.Namespace) -> int:
@@ -132,7 +232,9 @@ def _show_meta_episode(args: argparse.Namespace) -> int:
     from mamba_rl.viz.physics_pictures import draw_physics_meta_episode, has_physics_picture
 
     seed = 0 if args.seed is None else args.seed
-    output = args.output or f"{args.show.replace('/', '_')}_meta_episode.png"
+    if args.output is not None and args.out is not None:
+        raise ValueError("give --output FILE or --out DIR, not both")
+    output = args.output or Path(args.out or DEFAULT_PICTURES_DIR) / f"{args.show.replace('/', '_')}_meta_episode.png"
     if has_physics_picture(canonical_id(args.show)):
         episode = draw_physics_meta_episode(canonical_id(args.show), seed, output)
         path = episode["path"]
@@ -195,8 +297,13 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Train MAMBA or a Dreamer baseline; writes config, replay, checkpoints, "
                                    "metrics.jsonl and TensorBoard events to --logdir, then prints the final "
                                    "held-out evaluation.")
-    t.add_argument("--env", default="PRN", help="environment id (see `mamba-rl envs`; default PRN)")
-    t.add_argument("--preset", default="mamba", help=f"one of: {', '.join(PRESETS)} (default mamba)")
+    t.add_argument("--env", default=None,
+                   help="environment id: one of `mamba-rl envs`, a registered Gymnasium id, or module:Env-v0 "
+                        "(imports module.py from the current directory first; default PRN)")
+    t.add_argument("--preset", default=None, help=f"one of: {', '.join(PRESETS)} (default mamba)")
+    t.add_argument("--config", default=None, metavar="FILE",
+                   help="a JSON or YAML file of config fields (a run's config.json too); --set applies on top, "
+                        "--env / --preset replace its env_id / preset")
     t.add_argument("--steps", type=_int, default=None, help="real environment steps (default 100000)")
     t.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
     t.add_argument("--seeds", type=_seed_list, default=None, metavar="A,B,...",
@@ -209,8 +316,13 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true",
                    help="continue the run in --logdir from its latest checkpoint and replay (its saved config "
                         "is kept; --steps may extend it)")
-    t.add_argument("--no-progress", action="store_true", help="no progress bar (for logs and CI)")
-    t.add_argument("--help-config", action="store_true", help="list every config field and exit")
+    t.add_argument("--no-progress", action="store_true",
+                   help="one-line summaries instead of the progress bar (the default when stdout is not a terminal)")
+    t.add_argument("--wandb", default=None, metavar="PROJECT",
+                   help="also log to this Weights & Biases project (pip install 'mamba-rl[wandb]')")
+    t.add_argument("--help-config", action="store_true",
+                   help="list every config field with the value this run would get (with --env, --preset, --config,"
+                        " --set) and exit")
     t.set_defaults(func=_train)
 
     e = sub.add_parser("eval", help="evaluate a trained run on held-out tasks",
@@ -222,7 +334,20 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=None,
                    help="seed of the held-out task set (default: the fixed set used during training)")
     e.add_argument("--output", default=None, help="JSON file to write (default RUN_DIR/eval_CHECKPOINT.json)")
+    e.add_argument("--show", action="store_true",
+                   help="also draw the policy's meta-episode on the first held-out task, as `envs --show` draws the "
+                        "scripted one (PNG; for an image env also a GIF of what the agent saw)")
+    e.add_argument("--out", default=None, metavar="DIR", help="directory for --show's files (default RUN_DIR/pictures)")
     e.set_defaults(func=_eval)
+
+    pl = sub.add_parser("plot", help="draw learning curves of one or more runs to a PNG",
+                        description="Draw the held-out return against real env steps and against wall-clock hours, "
+                                    "and the return of each sub-episode, for one or more runs overlaid (from their "
+                                    "metrics.jsonl), with the training meta-episodes' return dashed.")
+    pl.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run directories written by `mamba-rl train`")
+    pl.add_argument("--out", default=None, metavar="FILE.png",
+                    help="PNG to write (default RUN_DIR/learning_curves.png; several runs: in their common parent)")
+    pl.set_defaults(func=_plot)
 
     v = sub.add_parser("envs", help="list the environments", description="List environment ids with their "
                        "observation and action spaces and sub-episode length x count (T x K).")
@@ -232,7 +357,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "of ID (PRN, PRN-Wind, EscapeRoom, Rooms-N or their mamba_rl/... ids); prints the "
                         "path and the returns")
     v.add_argument("--output", metavar="FILE", default=None,
-                   help="PNG to write with --show (default ID_meta_episode.png, '/' replaced by '_')")
+                   help="PNG to write with --show (default DIR/ID_meta_episode.png, '/' replaced by '_')")
+    v.add_argument("--out", metavar="DIR", default=None,
+                   help=f"directory for --show's PNG (default {DEFAULT_PICTURES_DIR})")
     v.add_argument("--seed", type=int, default=None, help="seed of the held-out task with --show (default 0)")
     v.set_defaults(func=_envs)
 
@@ -284,13 +411,26 @@ def _seed_list(text: str) -> list[int]:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from mamba_rl.checkpoint import CheckpointError
-
     try:
         return args.func(args)
-    except (ConfigError, CheckpointError, FileNotFoundError, FileExistsError, ValueError, TypeError) as error:
+    except Exception as error:
+        if not isinstance(error, _user_errors()):
+            raise
         print(f"error: {error}", file=sys.stderr)
         return 2
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """The errors that say what the user should change (printed without a traceback). The library's own kinds are
+    looked up only in modules already imported: one that was never imported raised none (and `plot` needs no
+    JAX)."""
+    errors: list[type[BaseException]] = [ConfigError, FileNotFoundError, FileExistsError, ValueError, TypeError]
+    for module_name, name in (("mamba_rl.checkpoint", "CheckpointError"),
+                              ("mamba_rl.envs.registry", "UserEnvironmentError")):
+        module = sys.modules.get(module_name)
+        if module is not None:
+            errors.append(getattr(module, name))
+    return tuple(errors)
 
 
 if __name__ == "__main__":

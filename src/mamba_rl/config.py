@@ -3,7 +3,8 @@
 A `Config` is a frozen dataclass; every field carries a one-line meaning in its metadata (shown by
 `mamba-rl train --help-config`). `make_config(preset, env_id, overrides)` applies, in order: the defaults below
 (the DreamerV3 / MAMBA reference values, DESIGN section 5), the per-environment defaults of the reference
-configs, the preset, then the user's overrides, and validates the result.
+configs, the preset, the preset's per-family settings (`PRESET_ENV_DEFAULTS`), then the user's overrides, and
+validates the result. `load_config_file` reads overrides from a JSON or YAML file (`mamba-rl train --config`).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import dataclasses
 import json
 import re
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 
@@ -121,6 +123,7 @@ class Config:
     checkpoint_every: int = _f(30_000, "env steps between 'latest' checkpoints (also saved at every evaluation)")
     log_every: int = _f(3_000, "env steps between metric log lines")
     tensorboard: bool = _f(True, "write TensorBoard event files beside metrics.jsonl")
+    wandb: str = _f("", "Weights & Biases project to log the metrics to as well ('': off; needs the [wandb] extra)")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -173,6 +176,22 @@ PRESETS: dict[str, dict[str, Any]] = {
     # costs about what the reference's 512 starts x 1 transition cost; faster actor and critic.
     "mamba-fast": dict(sampling="full", model_lr=1e-3, wm_reward_indices=0.25, reward_head_input="deter",
                        imag_horizon=10, imag_starts=64, actor_lr=1e-4, critic_lr=3e-4),
+    # Not the paper: a first run that finishes in minutes on a laptop CPU. `mamba-fast`'s learning settings on
+    # small networks and batches, a short prefill, more updates per env step, frequent evaluations and logs, and
+    # (PRESET_ENV_DEFAULTS) shorter sub-episodes where the family allows them.
+    "mamba-tiny": dict(sampling="full", model_lr=1e-3, wm_reward_indices=0.25, reward_head_input="deter",
+                       imag_horizon=10, actor_lr=1e-4, critic_lr=3e-4,
+                       deter=128, hidden=64, stoch=8, classes=8, units=64, encoder_units=128, encoder_layers=2,
+                       bins=63, batch_size=8, wm_indices=32, imag_starts=32, num_envs=4, prefill_episodes=8,
+                       train_ratio=0.3, steps=20_000, eval_every=4_000, eval_tasks=50, checkpoint_every=4_000,
+                       log_every=1_000),
+}
+
+# Per-preset, per-family settings applied after the preset (before the user's overrides): the tiny preset's short
+# sub-episodes (PRN's goal is 10 steps away, so 30 steps still leave room to search the half circle).
+PRESET_ENV_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
+    "mamba-tiny": {"PRN": dict(env_kwargs={"sub_episode_length": 30}),
+                   "PRN-Wind": dict(env_kwargs={"sub_episode_length": 30})},
 }
 
 
@@ -249,6 +268,7 @@ def make_config(preset: str = "mamba", env_id: str = "PRN", overrides: dict[str,
     values: dict[str, Any] = {"env_id": env_id, "preset": preset}
     values.update(ENV_DEFAULTS.get(canonical_env_key(env_id), {}))
     values.update(PRESETS[preset])
+    values.update(PRESET_ENV_DEFAULTS.get(preset, {}).get(canonical_env_key(env_id), {}))
     overrides = dict(overrides or {})
     if "env_kwargs" in overrides and not isinstance(overrides["env_kwargs"], dict):
         raise ConfigError(f"env_kwargs must be a mapping of constructor keyword arguments, got "
@@ -322,9 +342,52 @@ def config_from_dict(values: dict) -> Config:
     return config
 
 
-def describe_fields() -> str:
+def describe_fields(config: Config | None = None) -> str:
+    """Every field with its meaning and value: the generic defaults, or `config`'s values (each that differs from
+    the generic default says so)."""
     lines = []
     for name, f in FIELDS.items():
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        lines.append(f"  {name} = {default!r}\n      {f.metadata['help']}")
+        if config is None or getattr(config, name) == default:
+            value = repr(default if config is None else getattr(config, name))
+        else:
+            value = f"{getattr(config, name)!r}   (generic default {default!r})"
+        lines.append(f"  {name} = {value}\n      {f.metadata['help']}")
     return "\n".join(lines)
+
+
+def load_config_file(path: str | Path) -> dict[str, Any]:
+    """The config fields in a JSON (.json) or YAML (.yaml / .yml) file of `field: value` pairs, a run's own
+    config.json included, checked against the known fields; text values of numeric and boolean fields are parsed
+    as `--set` would parse them (YAML reads 1e5 as text)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"--config {path}: no such file")
+    suffix = path.suffix.lower()
+    if suffix not in (".json", ".yaml", ".yml"):
+        raise ConfigError(f"--config {path}: expected a .json, .yaml or .yml file")
+    try:
+        values = json.loads(path.read_text()) if suffix == ".json" else _load_yaml(path.read_text())
+    except ValueError as error:  # json.JSONDecodeError, or a YAML error from _load_yaml
+        raise ConfigError(f"--config {path}: not valid {'JSON' if suffix == '.json' else 'YAML'}: {error}") from None
+    if not isinstance(values, dict):
+        raise ConfigError(f"--config {path}: expected a mapping of config fields (field: value), got "
+                          f"{type(values).__name__}")
+    out: dict[str, Any] = {}
+    for key, value in values.items():
+        if key not in FIELDS:
+            raise ConfigError(f"--config {path}: {unknown_field_message(str(key))}")
+        default = FIELDS[key].default
+        if isinstance(value, str) and default is not dataclasses.MISSING and not isinstance(default, str):
+            value = parse_value(key, value)
+        out[key] = value
+    return out
+
+
+def _load_yaml(text: str) -> Any:
+    import yaml
+
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise ValueError(str(error)) from None

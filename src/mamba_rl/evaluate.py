@@ -72,10 +72,11 @@ class EvalResult:
                 "sub_returns": self.sub_returns.tolist()}  # [n][K]
 
 
-def run_meta_episodes(env: VectorMetaEnv, tasks: list, policy_step: Callable, carry: Any) -> EvalResult:
+def run_meta_episodes(env: VectorMetaEnv, tasks: list, policy_step: Callable, carry: Any,
+                      on_step: Callable[[], None] | None = None) -> EvalResult:
     """Run one meta-episode per task (len(tasks) <= env.num_envs) and record rewards by sub-episode.
 
-    policy_step(carry, obs [N, D], is_first [N]) -> (actions, carry).
+    policy_step(carry, obs [N, D], is_first [N]) -> (actions, carry); on_step() is called after every env step.
     """
     n = len(tasks)
     padded = [tasks[i % n] for i in range(env.num_envs)]  # repeat tasks when the last chunk is short
@@ -92,6 +93,8 @@ def run_meta_episodes(env: VectorMetaEnv, tasks: list, policy_step: Callable, ca
         done |= step.is_last
         sub = np.where(live, step.sub_episode, sub)
         obs, is_first = step.obs, step.is_first
+        if on_step is not None:
+            on_step()
     return EvalResult(sub_returns[:n].sum(-1), sub_returns[:n])
 
 
@@ -146,18 +149,31 @@ class Policy:
         return vector if image_shape is None else {VECTOR_KEY: vector, IMAGE_KEY: image.astype(np.uint8, copy=False)}
 
 
-def evaluate_policy(policy: Policy, episodes: int = 1000, seed: int = HELD_OUT_SEED,
-                    batch: int = EVAL_BATCH) -> EvalResult:
+def evaluate_policy(policy: Policy, episodes: int = 1000, seed: int = HELD_OUT_SEED, batch: int = EVAL_BATCH,
+                    on_progress: Callable[[int, int], None] | None = None) -> EvalResult:
     """Mean behaviour over `episodes` held-out tasks drawn from `seed` (the same seed, the same tasks); the result
-    carries the tasks' `task_set_hash`, so that two evaluations can be checked to have scored the same tasks."""
+    carries the tasks' `task_set_hash`, so that two evaluations can be checked to have scored the same tasks.
+    on_progress(steps_done, steps_total) follows the env steps (`episodes / batch` rounds of at most H steps)."""
     config = policy.config
     num_envs = min(batch, episodes)
     env = make_env(config, num_envs, seed)
     tasks = env.sample_tasks(episodes, seed)
+    rounds = -(-episodes // num_envs)
+    total, done = rounds * env.meta_episode_length, 0
+
+    def step_done() -> None:
+        nonlocal done
+        done += 1
+        on_progress(done, total)
+
     results = []
-    for start in range(0, episodes, num_envs):
+    for round_index, start in enumerate(range(0, episodes, num_envs)):
         chunk = tasks[start:start + num_envs]
-        results.append(run_meta_episodes(env, chunk, policy.step, policy.agent.init_carry(num_envs)))
+        results.append(run_meta_episodes(env, chunk, policy.step, policy.agent.init_carry(num_envs),
+                                         on_step=None if on_progress is None else step_done))
+        if on_progress is not None:  # a round can end early (terminations): the next starts at its share
+            done = (round_index + 1) * env.meta_episode_length
+            on_progress(done, total)
     env.close()
     return EvalResult(np.concatenate([r.returns for r in results]),
                       np.concatenate([r.sub_returns for r in results]), task_set_hash(tasks))

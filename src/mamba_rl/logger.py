@@ -4,6 +4,9 @@ Each line is `{"step": ..., "time": ..., <metric>: <value>, ...}` where `time` i
 this logger was opened (it restarts from 0 when a run is resumed; `step` is what continues). Non-finite
 values are written as `null` (JSON has no NaN) and are not sent to TensorBoard. The file is opened for
 appending, so a resumed run adds to it and never truncates what is there.
+
+Weights & Biases is opt-in (`wandb_project`, the `[wandb]` extra): the same scalars go to a W&B run whose id is
+kept in `wandb_id.txt`, so that a resumed run continues the same W&B run.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import time
+import uuid
 import warnings
 from collections.abc import Mapping
 from numbers import Integral, Real
@@ -21,6 +25,8 @@ import numpy as np
 
 METRICS_FILE = "metrics.jsonl"
 TENSORBOARD_DIR = "tb"
+WANDB_ID_FILE = "wandb_id.txt"
+WANDB_INSTALL_HINT = "pip install 'mamba-rl[wandb]' (or pip install wandb)"
 _RESERVED_KEYS = ("step", "time")
 
 
@@ -41,7 +47,10 @@ def _to_json_number(key: str, value: Any) -> int | float | None:
 class RunLogger:
     """Appends metrics to `directory/metrics.jsonl` and (optionally) TensorBoard under `directory/tb`."""
 
-    def __init__(self, directory: str | Path, use_tensorboard: bool = True):
+    def __init__(self, directory: str | Path, use_tensorboard: bool = True, wandb_project: str = "",
+                 run_config: Mapping[str, Any] | None = None):
+        """wandb_project: also log to this Weights & Biases project ('' = off), with `run_config` as the W&B run's
+        config; ImportError naming the pip command when wandb is not installed."""
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         self.metrics_path = self.directory / METRICS_FILE
@@ -55,6 +64,7 @@ class RunLogger:
             from tensorboardX import SummaryWriter
 
             self._writer = SummaryWriter(str(self.directory / TENSORBOARD_DIR), flush_secs=10)
+        self._wandb_run = _start_wandb(wandb_project, self.directory, run_config) if wandb_project else None
 
     @staticmethod
     def _ends_mid_line(path: Path) -> bool:
@@ -79,6 +89,8 @@ class RunLogger:
             for key, value in values.items():
                 if value is not None:
                     self._writer.add_scalar(key, value, global_step=int(step))
+        if self._wandb_run is not None:
+            self._wandb_run.log({key: value for key, value in values.items() if value is not None}, step=int(step))
 
     def close(self) -> None:
         if not self._file.closed:
@@ -86,12 +98,36 @@ class RunLogger:
         if self._writer is not None:
             self._writer.close()
             self._writer = None
+        if self._wandb_run is not None:
+            self._wandb_run.finish()
+            self._wandb_run = None
 
     def __enter__(self) -> RunLogger:
         return self
 
     def __exit__(self, *exc_info: object) -> None:
         self.close()
+
+
+def wandb_available() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("wandb") is not None
+
+
+def _start_wandb(project: str, directory: Path, run_config: Mapping[str, Any] | None):
+    """A W&B run in `project` named after the run directory; the id in WANDB_ID_FILE resumes it."""
+    try:
+        import wandb
+    except ImportError:
+        raise ImportError(f"logging to Weights & Biases (--wandb {project}) needs wandb: {WANDB_INSTALL_HINT}") \
+            from None
+    id_file = directory / WANDB_ID_FILE
+    run_id = id_file.read_text().strip() if id_file.exists() else uuid.uuid4().hex[:12]
+    run = wandb.init(project=project, id=run_id, resume="allow", name=directory.name, dir=str(directory),
+                     config=dict(run_config or {}))
+    id_file.write_text(run_id + "\n")
+    return run
 
 
 def read_metrics(path: str | Path) -> list[dict[str, Any]]:

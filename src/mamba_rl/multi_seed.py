@@ -78,6 +78,12 @@ class MultiSeedTrainer:
         return min(t.updates for t in self.trainers)
 
     @property
+    def recent_return(self) -> float | None:
+        """The seeds' mean recent training meta-episode return (see `Trainer.recent_return`)."""
+        returns = [t.recent_return for t in self.trainers if t.recent_return is not None]
+        return float(np.mean(returns)) if returns else None
+
+    @property
     def last_eval(self) -> float | None:
         evals = [t.last_eval for t in self.trainers if t.last_eval is not None]
         return float(np.mean(evals)) if evals else None
@@ -86,7 +92,7 @@ class MultiSeedTrainer:
     def train(self) -> list[dict[str, Any]]:
         for trainer in self.trainers:
             trainer.start_collection()
-        display = _Display(self, enabled=self.progress)
+        display = _Display(self, self.progress)
         with display:
             while live := [i for i, t in enumerate(self.trainers) if not t.finished]:
                 self._collect(live)

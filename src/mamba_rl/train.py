@@ -24,7 +24,7 @@ import math
 import os
 import sys
 import time
-from collections import defaultdict
+from collections import defaultdict, deque
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mamba_rl.checkpoint import Checkpointer, CheckpointError
-from mamba_rl.config import Config
+from mamba_rl.config import Config, ConfigError
 from mamba_rl.dreamer.agent import DreamerAgent, TrainState
 from mamba_rl.dreamer.world_model import Batch
 from mamba_rl.envs.observations import Observation, from_replay_fields, take, to_replay_fields
@@ -84,6 +84,42 @@ def updates_due(config: Config, env_steps: int, num_sub_episodes: int) -> int:
     return int(config.train_ratio * env_steps / num_sub_episodes)
 
 
+def prefill_steps(config: Config, num_envs: int, meta_episode_length: int) -> int:
+    """Env steps the random prefill takes: the N envs finish their meta-episodes together, so the prefill of P
+    meta-episodes ends after ceil(P / N) rounds of N x H steps (fewer if an env terminates early)."""
+    return math.ceil(config.prefill_episodes / num_envs) * num_envs * meta_episode_length
+
+
+def planned_updates(config: Config, num_envs: int, meta_episode_length: int, num_sub_episodes: int) -> int:
+    """Updates a fresh run of `config` will have done when it stops (it steps N envs at a time, so it stops at the
+    first multiple of N at or past config.steps); 0 when the budget ends inside the random prefill."""
+    final_steps = math.ceil(config.steps / num_envs) * num_envs
+    if final_steps < prefill_steps(config, num_envs, meta_episode_length):
+        return 0
+    return config.pretrain_updates + updates_due(config, final_steps, num_sub_episodes)
+
+
+def check_budget(config: Config, num_envs: int, meta_episode_length: int, num_sub_episodes: int) -> None:
+    """Refuse a budget under which no update would run, naming the prefill and a budget that trains."""
+    if planned_updates(config, num_envs, meta_episode_length, num_sub_episodes) > 0:
+        return
+    prefill = prefill_steps(config, num_envs, meta_episode_length)
+    if config.train_ratio == 0 and config.pretrain_updates == 0:
+        raise ConfigError("train_ratio=0 and pretrain_updates=0: no update would ever run; raise train_ratio")
+    if config.train_ratio > 0:
+        per_update = num_sub_episodes / config.train_ratio
+        after = f"then one update follows every {per_update:,.0f} steps"
+    else:
+        per_update, after = 0.0, f"then {config.pretrain_updates} pretraining updates follow"
+    enough = max(prefill + meta_episode_length * num_envs, 10 * per_update)
+    enough = int(math.ceil(enough / 1000) * 1000)
+    raise ConfigError(
+        f"--steps {config.steps:,} ends inside the random prefill, so no update would run: the prefill takes "
+        f"{prefill:,} steps ({config.prefill_episodes} meta-episodes of {meta_episode_length} steps, "
+        f"{num_envs} envs at a time), {after}. Use --steps {enough:,} or more, lower prefill_episodes "
+        f"(--set prefill_episodes=N), or start with --preset mamba-tiny")
+
+
 class _EpisodeBuilder:
     """Accumulates per-env rows until a meta-episode ends."""
 
@@ -111,9 +147,11 @@ class Trainer:
     """The one stateful object: owns the env, the replay, the agent state and the run directory."""
 
     def __init__(self, config: Config | int | None, run_dir: str | Path, resume: bool = False,
-                 progress: bool = True):
+                 progress: bool | str = True):
         """config: the run's Config; with resume=True it may be None (keep the saved config) or a new step
-        budget (an int, or a Config whose `steps` is taken)."""
+        budget (an int, or a Config whose `steps` is taken). progress: True (a progress bar on a terminal, one-line
+        summaries otherwise), "lines" (one-line summaries) or False (quiet). A fresh run whose budget ends inside
+        the random prefill is refused (ConfigError)."""
         self.run_dir = Path(run_dir)
         self.progress = progress
         if resume:
@@ -124,9 +162,15 @@ class Trainer:
             raise FileExistsError(f"{self.run_dir} already holds a run; pass --resume to continue it or choose "
                                   f"another --logdir")
         self.config = config
-        self.run_dir.mkdir(parents=True, exist_ok=True)
         self.env = make_env(config, config.num_envs, config.seed)
         self.full_length = self.env.meta_episode_length + 1  # H actions, H + 1 observations
+        if not resume:
+            try:
+                check_budget(config, self.env.num_envs, self.env.meta_episode_length, self.env.num_sub_episodes)
+            except ConfigError:
+                self.env.close()
+                raise
+        self.run_dir.mkdir(parents=True, exist_ok=True)
         note = replay_memory_note(self.env, config.replay_capacity)
         if note:
             print(note, file=sys.stderr)
@@ -137,6 +181,7 @@ class Trainer:
         self.updates = 0
         self.best_return = -math.inf
         self.last_eval: float | None = None
+        self.recent_returns: deque[float] = deque(maxlen=20)  # returns of the last finished training meta-episodes
         self._last_summary: tuple[int, dict] | None = None
         self._session_start = time.time()
         self._wall_time_base = 0.0
@@ -151,7 +196,8 @@ class Trainer:
         # deterministically rather than replaying the random numbers it already used.
         self.key = jax.random.fold_in(jax.random.PRNGKey(config.seed), self.updates)
         self.rng = np.random.default_rng([config.seed, self.updates, self.env_steps])
-        self.logger = RunLogger(self.run_dir, use_tensorboard=config.tensorboard)
+        self.logger = RunLogger(self.run_dir, use_tensorboard=config.tensorboard, wandb_project=config.wandb,
+                                run_config=config.to_dict())
 
     # ----- resume -----
     def _resume(self) -> None:
@@ -231,7 +277,7 @@ class Trainer:
     def train(self) -> dict[str, Any]:
         """Train until config.steps real env steps; returns the final evaluation summary."""
         self.start_collection()
-        display = _Display(self, enabled=self.progress)
+        display = _Display(self, self.progress)
         with display:
             while not self.finished:
                 self.collect(self.policy_actions())
@@ -260,6 +306,7 @@ class Trainer:
         self.is_first = np.ones(env.num_envs, bool)
         self.carry = self.agent.init_carry(env.num_envs)
         self.metric_sums: dict[str, list[float]] = defaultdict(list)
+        self.finished_returns: list[float] = []  # training meta-episodes finished since the last metrics line
         self.prefilled = self.replay.num_episodes >= c.prefill_episodes
         self._log_clock = _Every(c.log_every, self.env_steps)
         self._eval_clock = _Every(c.eval_every, self.env_steps)
@@ -288,6 +335,8 @@ class Trainer:
                                           step.is_terminal[i])
             if episode is not None:
                 self.replay.add(episode)
+                self.finished_returns.append(float(episode["reward"].sum()))  # the first entry's reward is 0
+                self.recent_returns.append(self.finished_returns[-1])
         self.env_steps += int((~step.is_first).sum())
         self.obs, self.is_first = step.obs, step.is_first
         if not self.prefilled and self.replay.num_episodes >= self.config.prefill_episodes:
@@ -301,6 +350,11 @@ class Trainer:
             return 0
         c = self.config
         return c.pretrain_updates + updates_due(c, self.env_steps, self.env.num_sub_episodes) - self.updates
+
+    @property
+    def recent_return(self) -> float | None:
+        """Mean return of the last (up to 20) finished training meta-episodes (exploring policy or prefill)."""
+        return float(np.mean(self.recent_returns)) if self.recent_returns else None
 
     def update_phase(self) -> str:
         return "pretraining" if self.updates < self.config.pretrain_updates else "training"
@@ -344,12 +398,16 @@ class Trainer:
     def _log_training_metrics(self) -> None:
         elapsed = max(time.time() - self._start_time, 1e-9)
         logged = {k: float(np.mean(v)) for k, v in self.metric_sums.items()}
+        if self.finished_returns:  # the training meta-episodes' returns, as SB3's ep_rew_mean
+            logged["train/episode_return"] = float(np.mean(self.finished_returns))
+            logged["train/episodes"] = len(self.finished_returns)
         logged.update({"wall_time": self.wall_time(), "train/updates": self.updates,
                        "train/replay_episodes": self.replay.num_episodes,
                        "train/steps_per_second": (self.env_steps - self._start_steps) / elapsed,
                        "train/wm_horizon": wm_horizon(self.config, self.env_steps, self.full_length)})
         self.logger.log(self.env_steps, logged)
         self.metric_sums.clear()
+        self.finished_returns.clear()
 
     def _random_actions(self) -> np.ndarray:
         n, a = self.env.num_envs, self.env.action_dim
@@ -379,8 +437,11 @@ def compile_ahead(fn, args: tuple, compiled: set, display: _Display) -> None:
     signature = (id(fn), tuple((np.shape(x), str(getattr(x, "dtype", ""))) for x in jax.tree_util.tree_leaves(args)))
     if signature in compiled or not hasattr(fn, "lower"):  # a plain function (tests) has nothing to compile
         return
-    display.status("compiling update")  # ~20 s on PRN on 2 cores, once per batch length
+    batch_length = np.shape(args[1].reward)[-1] if hasattr(args[1], "reward") else None
+    display.compiling(first=not compiled, batch_length=batch_length)  # once per batch length
+    start = time.monotonic()
     fn.lower(*args).compile()
+    display.compiled(time.monotonic() - start)
     compiled.add(signature)
     release_freed_memory()
 
@@ -410,55 +471,147 @@ class _Every:
         return True
 
 
-class _Display:
-    """A rich progress bar: env steps, updates, last eval return, steps/s, ETA."""
+LINE_EVERY_S = 30.0  # seconds between one-line summaries when the output is not a terminal
 
-    def __init__(self, trainer: Trainer, enabled: bool):
-        self.trainer, self.enabled = trainer, enabled
+
+def _clock(seconds: float) -> str:
+    seconds = int(round(seconds))
+    hours, rest = divmod(seconds, 3600)
+    return f"{hours}:{rest // 60:02d}:{rest % 60:02d}" if hours else f"{rest // 60}:{rest % 60:02d}"
+
+
+class _Display:
+    """What a run shows while it trains: a rich progress bar on a terminal (phase, env steps, updates, last eval
+    return, training meta-episode return, steps/s, elapsed, ETA), else one-line summaries every LINE_EVERY_S
+    seconds and after each evaluation; and a message while the update compiles.
+
+    The ETA is the remaining env steps over the speed measured since the first update finished, compile time left
+    out: before that (the random prefill is fast, the first compile slow) the speed says nothing about the rest.
+    progress: True (bar on a terminal, lines otherwise), "lines", or False (nothing)."""
+
+    def __init__(self, trainer: Trainer, progress: bool | str = True):
+        self.trainer = trainer
+        if isinstance(progress, str) and progress != "lines":
+            raise ValueError(f"progress must be True, False or 'lines', got {progress!r}")
+        if not progress:
+            self.mode = "off"
+        else:
+            self.mode = "bar" if progress != "lines" and sys.stdout.isatty() else "lines"
         self._progress = None
         self._task = None
         self._phase = "prefill"
         self._last_refresh = 0.0
+        self._compile_seconds = 0.0  # total time spent compiling, left out of the speed
+        self._anchor: tuple[float, int, float] | None = None  # (time, env steps, compile seconds) at the first update
+        self._last_line = 0.0
+        self._last_line_eval: float | None = None
 
     def __enter__(self):
-        if self.enabled:
-            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+        t = self.trainer
+        self._t0, self._s0, self._u0 = time.monotonic(), t.env_steps, t.updates
+        self._last_line = self._t0
+        if self.mode == "bar":
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
             self._progress = Progress(
-                TextColumn("[bold]{task.fields[phase]:<16}"), BarColumn(),
+                TextColumn("[bold]{task.fields[phase]:<16}"), BarColumn(bar_width=20),
                 TextColumn("{task.completed:>9,.0f}/{task.total:,.0f} steps"),
-                TextColumn("upd {task.fields[updates]:>6}"), TextColumn("eval {task.fields[eval]:>8}"),
-                TextColumn("{task.fields[sps]:>7} st/s"), TimeElapsedColumn(), TimeRemainingColumn())
+                TextColumn("upd {task.fields[updates]:>6}"), TextColumn("eval {task.fields[eval]:>7}"),
+                TextColumn("ret {task.fields[ret]:>7}"), TextColumn("{task.fields[sps]:>6} st/s"),
+                TimeElapsedColumn(), TextColumn("eta {task.fields[eta]}"))
             self._progress.__enter__()
-            t = self.trainer
             self._task = self._progress.add_task("train", total=t.config.steps, completed=t.env_steps,
-                                                 phase=self._phase, updates=t.updates, eval="-", sps="-")
-            self._t0, self._s0 = time.time(), t.env_steps
+                                                 phase=self._phase, updates=t.updates, eval="-", ret="-", sps="-",
+                                                 eta="-")
+        elif self.mode == "lines":
+            print(f"training {t.config.env_id} ({t.config.preset}) to {t.config.steps:,} env steps", flush=True)
         return self
+
+    def message(self, text: str) -> None:
+        """A line above the bar (or on its own line without one)."""
+        if self.mode == "bar":
+            self._progress.console.print(text, markup=False, highlight=False)
+        elif self.mode == "lines":
+            print(text, flush=True)
+
+    def compiling(self, first: bool, batch_length: int | None = None) -> None:
+        length = f" for batch length {batch_length}" if batch_length else ""
+        self.message(f"compiling the update{length}, ~1-2 min the first time" if first else
+                     f"compiling the update{length} (a new world-model horizon)")
+        self.status("compiling update")
+
+    def compiled(self, seconds: float) -> None:
+        self._compile_seconds += seconds
+        self.message(f"update compiled in {seconds:.0f} s")
 
     def status(self, phase: str) -> None:
         if phase != self._phase:
             self._phase = phase
             self.refresh(force=True)
 
+    def speed(self) -> float | None:
+        """Env steps per second since the first update finished, compile time excluded (None before)."""
+        if self._anchor is None:
+            return None
+        start, steps, compile_seconds = self._anchor
+        seconds = time.monotonic() - start - (self._compile_seconds - compile_seconds)
+        done = self.trainer.env_steps - steps
+        return done / seconds if done > 0 and seconds > 0 else None
+
+    def eta(self) -> float | None:
+        speed = self.speed()
+        remaining = max(self.trainer.config.steps - self.trainer.env_steps, 0)
+        return remaining / speed if speed else None
+
     def refresh(self, force: bool = False) -> None:
-        if self._progress is None or (not force and time.time() - self._last_refresh < 0.5):
+        if self.mode == "off":
             return
-        self._last_refresh = time.time()
+        now = time.monotonic()
         t = self.trainer
-        sps = (t.env_steps - self._s0) / max(time.time() - self._t0, 1e-9)
+        if self._anchor is None and t.updates > self._u0:
+            self._anchor = (now, t.env_steps, self._compile_seconds)
+        if self.mode == "lines":
+            evaluated = t.last_eval is not None and t.last_eval != self._last_line_eval
+            if evaluated or now - self._last_line >= LINE_EVERY_S:
+                self.print_line()
+            return
+        if not force and now - self._last_refresh < 0.5:
+            return
+        self._last_refresh = now
+        speed = self.speed() or (t.env_steps - self._s0) / max(now - self._t0, 1e-9)
+        eta = self.eta()
+        ret = t.recent_return
         self._progress.update(self._task, completed=min(t.env_steps, t.config.steps), phase=self._phase,
-                              updates=t.updates, sps=f"{sps:,.0f}",
-                              eval="-" if t.last_eval is None else f"{t.last_eval:.1f}")
+                              updates=t.updates, sps=f"{speed:,.0f}", eta="-" if eta is None else _clock(eta),
+                              eval="-" if t.last_eval is None else f"{t.last_eval:.1f}",
+                              ret="-" if ret is None else f"{ret:.1f}")
+
+    def summary_line(self) -> str:
+        t = self.trainer
+        now = time.monotonic()
+        speed = self.speed() or (t.env_steps - self._s0) / max(now - self._t0, 1e-9)
+        eta, ret = self.eta(), t.recent_return
+        return (f"steps {t.env_steps:,}/{t.config.steps:,} | updates {t.updates:,} | {speed:,.0f} steps/s | "
+                f"train return {'-' if ret is None else f'{ret:.1f}'} | "
+                f"eval {'-' if t.last_eval is None else f'{t.last_eval:.1f}'} | {self._phase} | "
+                f"elapsed {_clock(now - self._t0)} | eta {'-' if eta is None else _clock(eta)}")
+
+    def print_line(self) -> None:
+        self._last_line = time.monotonic()
+        self._last_line_eval = self.trainer.last_eval
+        print(self.summary_line(), flush=True)
 
     def __exit__(self, *exc):
         if self._progress is not None:
             self.refresh(force=True)
             self._progress.__exit__(*exc)
+        elif self.mode == "lines" and exc[0] is None:
+            self.print_line()
 
 
-def train(config: Config, run_dir: str | Path, resume: bool = False, progress: bool = True) -> dict[str, Any]:
-    """Train `config` into `run_dir` (or continue it with resume=True); returns the final evaluation."""
+def train(config: Config, run_dir: str | Path, resume: bool = False, progress: bool | str = True) -> dict[str, Any]:
+    """Train `config` into `run_dir` (or continue it with resume=True); returns the final evaluation. progress:
+    True (a progress bar on a terminal, one-line summaries otherwise), "lines", or False (quiet)."""
     trainer = Trainer(config, run_dir, resume=resume, progress=progress)
     try:
         return trainer.train()

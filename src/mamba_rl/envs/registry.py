@@ -19,6 +19,9 @@ from __future__ import annotations
 import functools
 import importlib
 import inspect
+import os
+import sys
+import traceback
 from typing import Any, Callable, NamedTuple
 
 import gymnasium
@@ -96,13 +99,46 @@ def _known_ids_message(env_id: str) -> str:
     )
 
 
+class UserEnvironmentError(RuntimeError):
+    """Importing the module of a 'module:Env-v0' id raised: the message holds the module's own traceback."""
+
+
+def import_env_module(env_id: str) -> str:
+    """Import the module of a 'module:Env-v0' id (its import registers the id) and return the bare id 'Env-v0'.
+
+    The current directory goes first on sys.path, as ``python -m`` puts it there, so that a module next to the
+    user's shell works without PYTHONPATH. A module that is not found is a ValueError naming where it was looked
+    for; an error raised inside the module is a ``UserEnvironmentError`` that carries its traceback unchanged.
+    """
+    module, _, bare_id = env_id.partition(":")
+    current = os.getcwd()
+    if current not in sys.path and "" not in sys.path:
+        sys.path.insert(0, current)
+    try:
+        importlib.import_module(module)
+    except ModuleNotFoundError as error:
+        if error.name is not None and (module == error.name or module.startswith(error.name + ".")):
+            raise ValueError(f"environment id {env_id!r}: no module named {error.name!r} in the current directory "
+                             f"({current}) or on sys.path; run from the directory that holds {error.name}.py, or "
+                             f"install it") from None
+        raise UserEnvironmentError(_module_failure(env_id, module, error)) from error
+    except Exception as error:
+        raise UserEnvironmentError(_module_failure(env_id, module, error)) from error
+    if bare_id not in gymnasium.registry:
+        raise ValueError(f"environment id {env_id!r}: module {module!r} was imported but did not register "
+                         f"{bare_id!r}; call gymnasium.register(id={bare_id!r}, entry_point=...) in it")
+    return bare_id
+
+
+def _module_failure(env_id: str, module: str, error: BaseException) -> str:
+    trace = "".join(traceback.format_exception(error)).rstrip()
+    return f"importing module {module!r} for environment id {env_id!r} failed:\n{trace}"
+
+
 def _gymnasium_id_exists(env_id: str) -> bool:
     if ":" in env_id:  # 'module:Env-v0': importing the module registers the id
-        module, _, env_id = env_id.partition(":")
-        try:
-            importlib.import_module(module)
-        except ImportError:
-            return False
+        import_env_module(env_id)
+        return True
     return env_id in gymnasium.registry
 
 
@@ -134,11 +170,17 @@ def make_vector(
     seed: int,
     reward_in_obs: bool = True,
     time_in_obs: bool = True,
+    inner_wrapper: Callable[[gymnasium.Env], gymnasium.Env] | None = None,
     **env_kwargs: Any,
 ) -> VectorMetaEnv:
-    """``num_envs`` meta-environments of ``env_id``: functional when possible, else over Gymnasium."""
+    """``num_envs`` meta-environments of ``env_id``: functional when possible, else over Gymnasium.
+
+    ``inner_wrapper`` (Gymnasium path only, ValueError for a functional id) wraps each inner env inside its
+    ``MetaEpisode``, where it sees every inner reset and step (e.g. to record the agent's positions)."""
     env_id = canonical_id(env_id)
     functional = make_functional(env_id, **env_kwargs)
+    if functional is not None and inner_wrapper is not None:
+        raise ValueError(f"{env_id} is a functional env: inner_wrapper applies to Gymnasium envs only")
     if functional is not None:
         return FunctionalVectorEnv(MetaEpisodeFn(functional, reward_in_obs, time_in_obs), num_envs, seed)
 
@@ -149,7 +191,8 @@ def make_vector(
             constructor_kwargs[name] = value
 
     def make_one() -> gymnasium.Env:
-        return gymnasium.make(env_id, **constructor_kwargs)
+        env = gymnasium.make(env_id, **constructor_kwargs)
+        return env if inner_wrapper is None else inner_wrapper(env)
 
     return GymnasiumVectorEnv(
         [make_one] * num_envs,

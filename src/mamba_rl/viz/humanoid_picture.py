@@ -73,6 +73,14 @@ def run_meta_episode(seed: int) -> dict[str, Any]:
 def draw(env_id: str, seed: int, path: Path) -> dict[str, Any]:
     """Run and draw the scripted meta-episode of held-out task ``seed``; save the PNG at ``path``."""
     episode = run_meta_episode(seed)
+    path = draw_episode(episode, env_id, path, who="scripted policy (stands)")
+    return {"path": path, "seed": seed, "return": float(episode["sub_episode_returns"].sum()),
+            "sub_episode_returns": episode["sub_episode_returns"].tolist()}
+
+
+def draw_episode(episode: dict[str, Any], env_id: str, path: Path, who: str) -> Path:
+    """Save the picture of a meta-episode in ``run_meta_episode``'s format (any policy's: ``who`` names it in
+    the title) at ``path``; returns the path."""
     total = float(episode["sub_episode_returns"].sum())
     figure = Figure(figsize=(4.6, 4.4))
     axes = figure.add_subplot()
@@ -96,7 +104,7 @@ def draw(env_id: str, seed: int, path: Path) -> dict[str, Any]:
     axes.set_xlabel("x (m)", fontsize=8)
     axes.set_ylabel("y (m)", fontsize=8)
     axes.tick_params(labelsize=7)
-    axes.set_title(f"{env_id}, scripted policy (stands): return {total:.1f}\ncentre of mass seen from above",
+    axes.set_title(f"{env_id}, {who}: return {total:.1f}\ncentre of mass seen from above",
                    fontsize=9)
     axes.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=1, fontsize=7, frameon=False)
     if episode["frame"] is not None:
@@ -109,4 +117,4 @@ def draw(env_id: str, seed: int, path: Path) -> dict[str, Any]:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=80, bbox_inches="tight", format="png")
-    return {"path": path, "seed": seed, "return": total, "sub_episode_returns": episode["sub_episode_returns"].tolist()}
+    return path

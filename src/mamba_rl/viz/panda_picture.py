@@ -30,19 +30,29 @@ def draw(env_id: str, seed: int, path: Path, dpi: int = 80) -> dict[str, Any]:
     finally:
         env.close()
     sub_episode_returns = [float(r) for r in episode["rewards"].sum(-1)]
-    total = float(sum(sub_episode_returns))
+    path = draw_episode(env_id, goal, env.goal_radius, list(episode["positions"]), sub_episode_returns,
+                        episode["final_observation"], path, dpi=dpi)
+    return {"path": path, "seed": seed, "return": float(sum(sub_episode_returns)),
+            "sub_episode_returns": sub_episode_returns}
 
+
+def draw_episode(env_id: str, goal: np.ndarray, goal_radius: float, positions: list[np.ndarray],
+                 sub_episode_returns: list[float], final_observation: np.ndarray, path: Path,
+                 who: str = "scripted policy", dpi: int = 80) -> Path:
+    """Save the picture of one meta-episode (any policy's: ``who`` names it in the title): ``positions`` one
+    f64[steps + 1, 3] end-effector path per sub-episode, ``final_observation`` the last 64x64 image."""
+    total = float(sum(sub_episode_returns))
     figure = Figure(figsize=(6.6, 4.1))
     axes, image_axes = figure.subplots(1, 2, gridspec_kw={"width_ratios": (1.45, 1.0)})
     angles = np.linspace(-0.5 * np.pi, 0.5 * np.pi, 200)
     centre_x, centre_y, _ = GOAL_CENTRE
     axes.plot(centre_x + GOAL_CIRCLE_RADIUS * np.cos(angles), centre_y + GOAL_CIRCLE_RADIUS * np.sin(angles),
               color="0.6", linestyle="--", linewidth=1)
-    axes.add_patch(Circle((float(goal[0]), float(goal[1])), env.goal_radius, color=TASK_COLOUR, alpha=0.5))
+    axes.add_patch(Circle((float(goal[0]), float(goal[1])), goal_radius, color=TASK_COLOUR, alpha=0.5))
     axes.plot(goal[0], goal[1], marker="*", markersize=9, color="darkgoldenrod", linestyle="none")
     num_sub = len(sub_episode_returns)
     for k in range(num_sub):
-        trail = episode["positions"][k]  # f64[T + 1, 3]
+        trail = positions[k]  # f64[T + 1, 3]
         draw_sub_episode_path(axes, trail, k, num_sub, f"sub-episode {k + 1}: return {sub_episode_returns[k]:.0f}")
     axes.annotate("robot base (x = -0.6)", xy=(-0.048, -0.185), xytext=(0.05, -0.185), fontsize=7, color="0.35",
                   va="center", arrowprops={"arrowstyle": "->", "color": "0.5"})
@@ -54,13 +64,13 @@ def draw(env_id: str, seed: int, path: Path, dpi: int = 80) -> dict[str, Any]:
     axes.tick_params(labelsize=7)
     axes.set_title("end-effector from above", fontsize=8)
     figure.legend(loc="upper center", bbox_to_anchor=(0.5, 0.03), ncol=min(num_sub, 3), fontsize=7, frameon=False)
-    image_axes.imshow(episode["final_observation"], interpolation="nearest")
+    image_axes.imshow(final_observation, interpolation="nearest")
     image_axes.set_xticks([])
     image_axes.set_yticks([])
     image_axes.set_title("last observation, 64x64\n(green bar: reward 1)", fontsize=8)
-    figure.suptitle(f"{env_id}, scripted policy: return {total:.0f}", fontsize=10)
+    figure.suptitle(f"{env_id}, {who}: return {total:.0f}", fontsize=10)
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=dpi, bbox_inches="tight", format="png")
-    return {"path": path, "seed": seed, "return": total, "sub_episode_returns": sub_episode_returns}
+    return path

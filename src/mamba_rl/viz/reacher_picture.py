@@ -78,6 +78,14 @@ def draw(env_id: str, seed: int, path: Path) -> dict[str, Any]:
     Returns ``{"path", "seed", "return", "sub_episode_returns"}``.
     """
     episode = scripted_reacher_meta_episode(env_id, seed)
+    path = draw_episode(episode, env_id, path)
+    return {"path": path, "seed": seed, "return": episode["return"],
+            "sub_episode_returns": [float(r) for r in episode["sub_episode_returns"]]}
+
+
+def draw_episode(episode: dict[str, Any], env_id: str, path: Path, who: str = "scripted policy") -> Path:
+    """Save the picture of a meta-episode in ``scripted_reacher_meta_episode``'s format (any policy's: ``who``
+    names it in the title) at ``path``; returns the path."""
     with_image = "image" in episode
     figure = Figure(figsize=(7.4 if with_image else 4.4, 4.8))
     if with_image:
@@ -88,12 +96,11 @@ def draw(env_id: str, seed: int, path: Path) -> dict[str, Any]:
         axes = figure.add_subplot()
     _draw_arena(axes, episode)
     _draw_paths(axes, episode)
-    axes.set_title(f"{env_id}, scripted policy: return {episode['return']:.1f}", fontsize=10)
+    axes.set_title(f"{env_id}, {who}: return {episode['return']:.1f}", fontsize=10)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=80, bbox_inches="tight", format="png")
-    return {"path": path, "seed": seed, "return": episode["return"],
-            "sub_episode_returns": [float(r) for r in episode["sub_episode_returns"]]}
+    return path
 
 
 def _draw_arena(axes, episode: dict[str, Any]) -> None:

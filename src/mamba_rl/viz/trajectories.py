@@ -177,8 +177,9 @@ def draw_sub_episode_path(axes, trail, k: int, num_sub_episodes: int, label: str
     axes.plot(*trail[-1, :2], marker="x", markersize=6, color=colour)
 
 
-def plot_meta_episode(episode: dict[str, Any], path: str | Path, dpi: int = 80) -> Path:
-    """Save the picture of a ``scripted_meta_episode`` result as a PNG at ``path``; returns the path."""
+def plot_meta_episode(episode: dict[str, Any], path: str | Path, dpi: int = 80, who: str = "scripted policy") -> Path:
+    """Save the picture of a ``scripted_meta_episode`` result (or any policy's meta-episode in its format: ``who``
+    names the policy in the title) as a PNG at ``path``; returns the path."""
     env, task = episode["env"], episode["task"]
     family = _FAMILIES[type(env)]
     num_sub_episodes = episode["num_sub_episodes"]
@@ -192,7 +193,7 @@ def plot_meta_episode(episode: dict[str, Any], path: str | Path, dpi: int = 80) 
         label = f"sub-episode {k + 1}: return {episode['sub_episode_returns'][k]:.1f}"
         draw_sub_episode_path(axes, trail, k, num_sub_episodes, label)
     axes.set_aspect("equal")
-    axes.set_title(f"{episode['env_id']}, scripted policy: return {episode['return']:.1f}", fontsize=10)
+    axes.set_title(f"{episode['env_id']}, {who}: return {episode['return']:.1f}", fontsize=10)
     axes.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=min(num_sub_episodes, 3), fontsize=8,
                 frameon=False)
     path = Path(path)

@@ -1,0 +1,265 @@
+"""A trained policy's meta-episode, drawn with the pictures `mamba-rl envs --show` draws for the scripted policies.
+
+``policy_meta_episode(policy, task_seed)`` runs a loaded ``Policy`` (deterministic: the actor's mode) for one
+meta-episode on the first held-out task drawn from ``task_seed`` and records where the agent went;
+``draw_policy_meta_episode(policy, out_dir, ...)`` saves that picture as a PNG (and, for an image env, the
+agent's view step by step as a GIF) and returns the paths and returns. `mamba-rl eval RUN_DIR --show` calls it.
+
+The 2D families (PRN, PRN-Wind, Escape Room, Rooms-N) run their functional env step by step in Python with
+the observation ``MetaEpisodeFn`` gives the agent in training (the last reward and t / H appended, the sub-episode
+start's observation right after a sub-episode's last step), keeping the position a sub-episode ends at, which the
+meta step would replace by the next sub-episode's start. The physics families run through the same
+``MetaEpisode`` wrapper as in training, with a recorder inside it that keeps the agent's position after every
+inner reset and step (Reacher's fingertip, Humanoid-Dir's centre of mass, Panda's end-effector).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Callable
+
+import gymnasium
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mamba_rl.envs.core import to_numpy_tree
+from mamba_rl.envs.meta import augment_observation
+from mamba_rl.envs.observations import IMAGE_KEY
+from mamba_rl.envs.registry import canonical_id, make_functional, make_vector
+from mamba_rl.evaluate import HELD_OUT_SEED, Policy, make_env
+from mamba_rl.viz.trajectories import _FAMILIES, plot_meta_episode
+
+WHO = "trained policy"
+GIF_FRAMES_PER_SECOND = 20
+
+
+# ----------------------------------------------------------------------------------------------
+# Physics families: what the recorder keeps of each inner step
+# ----------------------------------------------------------------------------------------------
+
+
+def _fingertip(env: gymnasium.Env, obs: Any, info: dict) -> np.ndarray:
+    return np.asarray(info.get("state", obs), np.float64)[:2]  # the visual Reacher exposes its state in info
+
+
+def _centre_of_mass(env: gymnasium.Env, obs: Any, info: dict) -> np.ndarray:
+    return np.asarray(info["com_xy"], np.float64)
+
+
+def _end_effector(env: gymnasium.Env, obs: Any, info: dict) -> np.ndarray:
+    return np.asarray(env.unwrapped.end_effector_position(), np.float64)
+
+
+# Gymnasium id prefix -> the agent's position after an inner reset or step
+_POSITIONS: dict[str, Callable[[gymnasium.Env, Any, dict], np.ndarray]] = {
+    "mamba_rl/Reacher": _fingertip,
+    "mamba_rl/VisualReacher": _fingertip,
+    "mamba_rl/HumanoidDir": _centre_of_mass,
+    "mamba_rl/PandaReacher": _end_effector,
+}
+
+
+class _RecordPositions(gymnasium.Wrapper):
+    """Keeps the agent's position after every reset (a new path) and step of the inner env."""
+
+    def __init__(self, env: gymnasium.Env, position: Callable[[gymnasium.Env, Any, dict], np.ndarray]):
+        super().__init__(env)
+        self.position = position
+        self.paths: list[list[np.ndarray]] = []  # one list of positions per sub-episode, its start first
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.paths.append([self.position(self.env, obs, info)])
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.paths[-1].append(self.position(self.env, obs, info))
+        return obs, reward, terminated, truncated, info
+
+
+def _physics_position(gym_id: str) -> Callable | None:
+    return next((fn for prefix, fn in _POSITIONS.items() if gym_id.startswith(prefix)), None)
+
+
+# ----------------------------------------------------------------------------------------------
+# Rollouts
+# ----------------------------------------------------------------------------------------------
+
+
+def held_out_task(policy: Policy, task_seed: int = HELD_OUT_SEED) -> Any:
+    """The first task of the held-out set drawn from ``task_seed`` (`mamba-rl eval`'s tasks for its seed)."""
+    env = make_env(policy.config, 1, task_seed)
+    try:
+        return env.sample_tasks(1, task_seed)[0]
+    finally:
+        env.close()
+
+
+def policy_meta_episode(policy: Policy, task_seed: int = HELD_OUT_SEED) -> dict[str, Any]:
+    """One meta-episode of ``policy`` on the first held-out task of ``task_seed``.
+
+    Returns a dict with ``kind`` ("2d" or "physics"), ``env_id``, ``task``, ``sub_episode_returns`` f64[K],
+    ``return``, ``frames`` (uint8[steps + 1, H, W, C]: what an image env's agent saw, else None) and the
+    positions: for "2d" the fields of ``scripted_meta_episode`` (``positions``, ``start_positions``,
+    ``sub_episode``, ``env``), for "physics" ``paths`` (one f64[steps + 1, dim] per sub-episode) and ``inner`` (the
+    unwrapped inner env).
+    """
+    config = policy.config
+    gym_id = canonical_id(config.env_id)
+    if _physics_position(gym_id) is not None:
+        return _physics_meta_episode(policy, gym_id, task_seed)
+    env = make_functional(config.env_id, **config.env_kwargs)
+    if type(env) not in _FAMILIES:
+        known = ", ".join(sorted(family.name for family in _FAMILIES.values()))
+        raise ValueError(f"no meta-episode picture for {config.env_id!r}: pictures exist for {known} and the "
+                         f"physics families ({', '.join(sorted(_POSITIONS))})")
+    return _functional_meta_episode(policy, env, task_seed)
+
+
+def _functional_meta_episode(policy: Policy, env, task_seed: int) -> dict[str, Any]:
+    config, family = policy.config, _FAMILIES[type(env)]
+    task = jax.tree_util.tree_map(jnp.asarray, held_out_task(policy, task_seed))
+    T, K = env.sub_episode_length, env.num_sub_episodes
+    horizon = T * K
+    reset, step, observe = jax.jit(env.reset), jax.jit(env.step), jax.jit(env.observe)
+    keys = iter(jax.random.split(jax.random.PRNGKey(task_seed), horizon + K))
+    policy.reset(1)
+    positions, start_positions, sub_episode, rewards = [], [], [], []
+    last_reward, t = 0.0, 0
+    for k in range(K):
+        state = reset(next(keys), task)
+        start_positions.append(np.asarray(family.position(state)))
+        for _ in range(T):
+            obs = augment_observation(np.asarray(observe(state)), last_reward, t, horizon, config.reward_in_obs,
+                                      config.time_in_obs, xp=np)  # f32[D]
+            action = policy.act(obs[None], np.array([t == 0]))[0]
+            state, reward, terminated = step(next(keys), state, jnp.asarray(action), task)
+            t, last_reward = t + 1, float(reward)
+            positions.append(np.asarray(family.position(state)))
+            sub_episode.append(k)
+            rewards.append(last_reward)
+            if bool(terminated):
+                break
+    sub_episode = np.asarray(sub_episode)
+    rewards = np.asarray(rewards, np.float64)
+    sub_returns = np.array([rewards[sub_episode == k].sum() for k in range(K)])
+    return {"kind": "2d", "env_id": config.env_id, "env": env, "task": to_numpy_tree(task),
+            "num_sub_episodes": K, "sub_episode_length": T, "positions": np.stack(positions),  # [steps, 2]
+            "start_positions": np.stack(start_positions), "sub_episode": sub_episode, "rewards": rewards,
+            "sub_episode_returns": sub_returns, "return": float(sub_returns.sum()), "frames": None}
+
+
+def _physics_meta_episode(policy: Policy, gym_id: str, task_seed: int) -> dict[str, Any]:
+    config = policy.config
+    task = held_out_task(policy, task_seed)
+    recorders: list[_RecordPositions] = []
+
+    def record(inner: gymnasium.Env) -> gymnasium.Env:
+        recorders.append(_RecordPositions(inner, _physics_position(gym_id)))
+        return recorders[-1]
+
+    env = make_vector(config.env_id, 1, task_seed, reward_in_obs=config.reward_in_obs,
+                      time_in_obs=config.time_in_obs, inner_wrapper=record, **config.env_kwargs)
+    try:
+        recorder = recorders[0]
+        recorder.paths.clear()  # only the meta-episode below
+        obs = env.reset(tasks=[task])
+        is_first = np.ones(1, bool)
+        frames = [obs[IMAGE_KEY][0]] if env.image_shape is not None else None
+        sub_returns = np.zeros(env.num_sub_episodes)
+        policy.reset(1)
+        current = 0  # the sub-episode the last observation belongs to: a step's reward is its
+        while True:
+            step = env.step(policy.act(obs, is_first))
+            sub_returns[current] += float(step.reward[0])
+            current = int(step.sub_episode[0])
+            obs, is_first = step.obs, step.is_first
+            if frames is not None:
+                frames.append(step.obs[IMAGE_KEY][0])
+            if step.is_last[0]:
+                break
+        inner = recorder.unwrapped
+        paths = [np.stack(path) for path in recorder.paths]
+        rendered = _render(inner) if gym_id.startswith("mamba_rl/HumanoidDir") else None
+    finally:
+        env.close()
+    return {"kind": "physics", "env_id": config.env_id, "gym_id": gym_id, "inner": inner, "task": task,
+            "paths": paths, "sub_episode_returns": sub_returns, "return": float(sub_returns.sum()),
+            "frames": None if frames is None else np.stack(frames), "rendered": rendered}
+
+
+def _render(env: gymnasium.Env) -> np.ndarray | None:
+    """The env's own rendering of its last state (Humanoid-Dir's inset), None where it cannot render."""
+    try:
+        frame = env.render()
+    except Exception:  # no headless OpenGL, or an env built without a render mode
+        return None
+    return None if frame is None else np.asarray(frame)
+
+
+# ----------------------------------------------------------------------------------------------
+# Pictures
+# ----------------------------------------------------------------------------------------------
+
+
+def draw_episode_picture(episode: dict[str, Any], path: str | Path) -> Path:
+    """Save the picture of a ``policy_meta_episode`` result at ``path`` with the family's `envs --show` picture."""
+    path = Path(path)
+    if episode["kind"] == "2d":
+        return plot_meta_episode(episode, path, who=WHO)
+    gym_id, env_id = episode["gym_id"], episode["env_id"]
+    if gym_id.startswith(("mamba_rl/Reacher", "mamba_rl/VisualReacher")):
+        from mamba_rl.viz import reacher_picture
+
+        drawn = {key: episode[key] for key in ("paths", "sub_episode_returns", "return")}
+        drawn.update(env=episode["inner"], task=np.asarray(episode["task"]))
+        if episode["frames"] is not None:  # the agent's view halfway through the last sub-episode
+            T, K = episode["inner"].sub_episode_length, len(episode["paths"])
+            drawn["image_step"] = min((K - 1) * T + T // 2, len(episode["frames"]) - 1)
+            drawn["image"] = episode["frames"][drawn["image_step"]]
+        return reacher_picture.draw_episode(drawn, env_id, path, who=WHO)
+    if gym_id.startswith("mamba_rl/HumanoidDir"):
+        from mamba_rl.viz import humanoid_picture
+
+        drawn = {"task": float(episode["task"]), "paths": episode["paths"], "frame": episode["rendered"],
+                 "sub_episode_returns": np.asarray(episode["sub_episode_returns"])}
+        return humanoid_picture.draw_episode(drawn, env_id, path, who=WHO)
+    from mamba_rl.viz import panda_picture
+
+    return panda_picture.draw_episode(env_id, np.asarray(episode["task"]), episode["inner"].goal_radius,
+                                      episode["paths"], list(episode["sub_episode_returns"]), episode["frames"][-1],
+                                      path, who=WHO)
+
+
+def write_gif(frames: np.ndarray, path: str | Path, max_frames: int = 300, scale: int = 2) -> Path:
+    """Save frames uint8[n, H, W, C] as a looping GIF at ``path``, GIF_FRAMES_PER_SECOND frames a second: every
+    k-th frame so that at most ``max_frames`` remain, each pixel drawn ``scale`` x ``scale``."""
+    import imageio.v3 as iio
+
+    frames = np.asarray(frames, np.uint8)
+    stride = max(1, int(np.ceil(len(frames) / max_frames)))
+    frames = frames[::stride].repeat(scale, axis=1).repeat(scale, axis=2)  # [n', H * scale, W * scale, C]
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    iio.imwrite(path, frames, extension=".gif", duration=1000 * stride / GIF_FRAMES_PER_SECOND, loop=0)
+    return path
+
+
+def draw_policy_meta_episode(policy: Policy, out_dir: str | Path, task_seed: int = HELD_OUT_SEED,
+                             name: str = "policy_meta_episode", gif: bool = True) -> dict[str, Any]:
+    """Run ``policy`` for one meta-episode on the first held-out task of ``task_seed`` and save its picture as
+    ``out_dir/NAME.png`` and, for an image env (when ``gif``), the agent's view as ``out_dir/NAME.gif``.
+
+    Returns ``{"picture": Path, "gif": Path | None, "return": float, "sub_episode_returns": [K floats]}``.
+    """
+    episode = policy_meta_episode(policy, task_seed)
+    out_dir = Path(out_dir)
+    picture = draw_episode_picture(episode, out_dir / f"{name}.png")
+    animation = None
+    if gif and episode["frames"] is not None:
+        animation = write_gif(episode["frames"], out_dir / f"{name}.gif")
+    return {"picture": picture, "gif": animation, "return": episode["return"],
+            "sub_episode_returns": [float(r) for r in episode["sub_episode_returns"]]}
+
