@@ -41,6 +41,7 @@ def best_task_ignoring_return(config, episodes: int = 100) -> float:
 
 
 @pytest.mark.slow
+@pytest.mark.optimized
 def test_mamba_beats_task_ignoring_policies(tmp_path):
     # Seed 1: with the reference initialisation seeds 0 / 1 / 2 scored 0.75x / 1.68x / 1.68x the bar (the run is
     # deterministic for a JAX build; benchmarks/README.md, "Learning regression test").

@@ -61,11 +61,11 @@ class DreamerAgent:
         self.config, self.obs_dim, self.action_dim, self.discrete = config, obs_dim, action_dim, discrete
         self.image_shape = None if image_shape is None else tuple(int(n) for n in image_shape)
         self.reinforce = config.actor_grad == "reinforce" or (config.actor_grad == "auto" and discrete)
-        world_model, actor, critic = self._modules(config.seed)
-        self._wm_graph = nnx.graphdef(world_model)
-        self._actor_graph = nnx.graphdef(actor)
-        self._critic_graph = nnx.graphdef(critic)
-        self._initial = (_pure(world_model), _pure(actor), _pure(critic))
+        # The graphs from abstract modules; the initial values in ONE compiled call (built eagerly, each parameter's
+        # initialiser compiles on its own: ~100 small compiles; the values are bit-identical either way).
+        graphs = nnx.eval_shape(lambda: self._modules(config.seed))
+        self._wm_graph, self._actor_graph, self._critic_graph = (nnx.graphdef(module) for module in graphs)
+        self._initial = jax.jit(lambda: tuple(_pure(module) for module in self._modules(config.seed)))()
         self.wm_tx = _adam(config.model_lr, config.model_eps, config.model_clip)
         self.actor_tx = _adam(config.actor_lr, config.ac_eps, config.ac_clip)
         self.critic_tx = _adam(config.critic_lr, config.ac_eps, config.ac_clip)
