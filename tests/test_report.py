@@ -95,10 +95,29 @@ def write_sweep(root: Path, best_sub_means: dict = BEST_SUB_MEANS) -> Path:
     return root
 
 
+BELIEF_RUN = "Rooms-3/mamba/seed_1"  # the best Rooms-3 mamba seed of the fixture: the belief picture reads it
+
+
+def save_untrained_run(run_dir: Path) -> None:
+    """A run directory holding a small untrained agent as its best checkpoint (sub-episodes of 12 steps)."""
+    from mamba_rl.checkpoint import Checkpointer
+    from mamba_rl.config import make_config
+    from mamba_rl.evaluate import build_agent
+
+    config = make_config("mamba", "Rooms-3", {
+        "deter": 32, "hidden": 16, "stoch": 4, "classes": 4, "units": 16, "encoder_units": 32, "encoder_layers": 1,
+        "bins": 31, "head_layers": 1, "env_kwargs": {"sub_episode_length": 12, "num_sub_episodes": 2}})
+    (run_dir / "config.json").write_text(json.dumps(config.to_dict()))
+    with Checkpointer(run_dir / "checkpoints") as checkpointer:
+        checkpointer.save("best", 0, build_agent(config).init_state(), {"env_steps": 0})
+
+
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
-    """The report of the fixture sweep, pictures included (built once: the pictures run the scripted policies)."""
+    """The report of the fixture sweep, pictures included (built once: the pictures run the scripted policies, and
+    the Rooms belief picture an untrained agent saved in one run directory)."""
     root = write_sweep(tmp_path_factory.mktemp("sweep"))
+    save_untrained_run(root / BELIEF_RUN)
     files = build_report(root, resamples=500)
     return root, files
 
@@ -277,13 +296,15 @@ def test_report_writes_markdown_with_image_files(report):
     text = files.markdown.read_text(encoding="utf-8")
     links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
     assert {"report_files/curves_PRN.png", "report_files/sub_episodes.png",
-            "report_files/meta_episode_Rooms-3.png"} <= set(links)
+            "report_files/meta_episode_Rooms-3.png", "report_files/belief_Rooms-3_mamba.png"} <= set(links)
     for link in links:
         assert (root / link).read_bytes().startswith(PNG_SIGNATURE)
     for expected in ("hash-PRN", "held-out seed 1000003", "4 episodes", "228.0 ± 2.2", "242.2 ± 7.9",
                      "PRN/mamba/seed_7", "no best checkpoint", "first evaluation within 5%", "twice",
-                     "Rooms belief picture", "not available yet"):
+                     "not available yet", "What the world model believes", "mamba seed 1 (best checkpoint)",
+                     "Rooms-3, dreamer-tune: no belief picture"):
         assert expected in text, expected
+    assert "Rooms belief picture" not in text  # no longer listed as not done
 
 
 def test_report_html_is_self_contained(report):
@@ -292,7 +313,7 @@ def test_report_html_is_self_contained(report):
     assert not re.search(r"""(src|href)\s*=\s*["']?\s*(https?:)?//""", page, flags=re.I)
     assert "<script" not in page.lower()
     images = re.findall(r"<img\b[^>]*>", page)
-    assert len(images) >= 5  # 2 curves, the sub-episode bars, 2 pictures
+    assert len(images) >= 6  # 2 curves, the sub-episode bars, 2 pictures, 1 belief picture
     for tag in images:
         source = re.search(r'src="([^"]*)"', tag).group(1)
         assert source.startswith("data:image/png;base64,")

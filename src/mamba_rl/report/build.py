@@ -22,7 +22,6 @@ from mamba_rl.report.tables import (
 NOT_DONE = [
     "Meta-episode pictures of the trained policies: a trained policy's own rollout picture is not available yet "
     "(the pictures above are the scripted reference policies).",
-    "The Rooms belief picture (what the world model believes about the goals during a meta-episode): not done.",
 ]
 
 
@@ -148,6 +147,35 @@ def picture_blocks(sweep: Sweep, images: Path, pictures: bool) -> list[Block]:
         path, why = figures.meta_episode_picture(sweep.env_id(env), images / f"meta_episode_{_file_name(env)}.png")
         blocks.append(Image(path, f"{env} scripted meta-episode", f"{env}: scripted reference policy") if path
                       else Paragraph(f"{env}: no picture ({why})."))
+    return blocks + belief_blocks(sweep, images)
+
+
+def belief_blocks(sweep: Sweep, images: Path) -> list[Block]:
+    """For each Rooms env: what each method's world model believes about the goals (the paper's Figure 2)."""
+    from mamba_rl.viz.rooms_belief import rooms_env
+
+    rooms = [env for env in sweep.envs if rooms_env(sweep.env_id(env)) is not None]
+    if not rooms:
+        return []
+    checkpoint = sweep.main_checkpoint
+    blocks: list[Block] = [
+        Heading("What the world model believes (Rooms)"),
+        Paragraph(f"As the paper's Figure 2, for the best seed of each method (`{checkpoint}` checkpoint) on one "
+                  "held-out task (task seed 0): at the marked steps of one meta-episode, the reward the world model "
+                  "predicts on arriving at each cell, read through the prior along the shortest path from the "
+                  "agent's cell (green: a goal expected, red: the step penalty; gold squares: the true goals; blue: "
+                  "the path so far in this sub-episode). Below: the prediction at the agent's own cell against the "
+                  "reward it received."),
+    ]
+    for env in rooms:
+        for preset in sweep.presets:
+            group = sweep.group(env, preset)
+            if group is None:
+                continue
+            path, caption = figures.belief_picture(sweep, group, images / f"belief_{_file_name(env)}_"
+                                                   f"{_file_name(preset)}.png", checkpoint)
+            blocks.append(Image(path, f"{env} {preset} belief", caption) if path
+                          else Paragraph(f"{env}, {preset}: no belief picture ({caption})."))
     return blocks
 
 

@@ -1,5 +1,6 @@
 """The report's PNGs (matplotlib, no display needed): learning curves per env, returns per sub-episode (the paper's
-Figure 4 as grouped bars), and a scripted meta-episode picture per env."""
+Figure 4 as grouped bars), a scripted meta-episode picture per env, and for Rooms the world model's belief about the
+goals during one meta-episode of a trained run (the paper's Figure 2)."""
 
 from __future__ import annotations
 
@@ -147,6 +148,34 @@ def meta_episode_picture(env_id: str, path: Path, seed: int = 0) -> tuple[Path |
 
         return plot_meta_episode(scripted_meta_episode(env_id, seed=seed), path), ""
     except Exception as error:  # a missing simulator extra, an env without a scripted policy: say so, go on
+        return None, f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"
+
+
+def best_run_dir(sweep: Sweep, group: Group, checkpoint: str) -> tuple[Path, int] | None:
+    """(run directory, seed) of the group's seed with the highest held-out return at ``checkpoint``."""
+    scored = [(run.return_mean(checkpoint), run) for run in group.runs if run.return_mean(checkpoint) is not None]
+    if not scored:
+        return None
+    run = max(scored, key=lambda pair: pair[0])[1]
+    return sweep.root / run.record["run_dir"], run.seed
+
+
+def belief_picture(sweep: Sweep, group: Group, path: Path, checkpoint: str,
+                   task_seed: int = 0) -> tuple[Path | None, str]:
+    """The Rooms belief picture (`viz.rooms_belief`) of the group's best seed at ``checkpoint``; (path, caption) or
+    (None, why there is none)."""
+    best = best_run_dir(sweep, group, checkpoint)
+    if best is None:
+        return None, f"no run with a {checkpoint} checkpoint result"
+    run_dir, seed = best
+    try:
+        from mamba_rl.evaluate import load_policy
+        from mamba_rl.viz.rooms_belief import draw_policy_belief
+
+        policy = load_policy(run_dir, checkpoint)
+        title = f"{group.env}, {group.preset} seed {seed} ({checkpoint} checkpoint), task seed {task_seed}"
+        return draw_policy_belief(policy, path, task_seed, title), title
+    except Exception as error:  # a run without a world model (a model-free baseline), an unreadable checkpoint
         return None, f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"
 
 
