@@ -1,0 +1,68 @@
+"""Held-out evaluation of a recurrent baseline on the project's fixed task set, in one jitted rollout.
+
+The tasks are the ones every mamba-rl evaluation scores (``evaluate.HELD_OUT_SEED``, drawn by the functional vector
+env's ``sample_tasks``, so they match ``evaluate.make_env(...).sample_tasks``); the result is an
+``evaluate.EvalResult`` carrying their ``task_set_hash``. Each task runs one meta-episode with the policy's
+deterministic action; a reward counts towards the sub-episode it was earned in, as in ``run_meta_episodes``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mamba_rl.baselines.rollout import PolicyObservation, advance, first_observation
+from mamba_rl.envs.meta import MetaEpisodeFn
+from mamba_rl.envs.vector import FunctionalVectorEnv
+from mamba_rl.evaluate import HELD_OUT_SEED, EvalResult, task_set_hash
+
+# deterministic_step(params, carry [N, ...], observation [N]) -> (carry, env action [N, ...])
+DeterministicStep = Callable[[Any, Any, PolicyObservation], tuple[Any, jax.Array]]
+
+
+def held_out_tasks(meta_fn: MetaEpisodeFn, episodes: int, seed: int = HELD_OUT_SEED) -> list:
+    """The held-out tasks of ``meta_fn``'s env, as ``evaluate_policy`` draws them."""
+    return FunctionalVectorEnv(meta_fn, num_envs=1, seed=0).sample_tasks(episodes, seed)
+
+
+def run_deterministic(meta_fn: MetaEpisodeFn, deterministic_step: DeterministicStep, params: Any,
+                      initial_carry: Any, tasks: Any, key: jax.Array) -> jax.Array:
+    """One meta-episode in each stacked task (leaves [n, ...]): the returns of each sub-episode, f32[n, K]."""
+    num_tasks = jax.tree_util.tree_leaves(tasks)[0].shape[0]
+    num_sub = meta_fn.num_sub_episodes
+    reset_key, key = jax.random.split(key)
+    meta_state, obs = jax.vmap(meta_fn.reset)(jax.random.split(reset_key, num_tasks), tasks)
+    start = (meta_state, first_observation(obs, meta_fn.env.action_dim), initial_carry, jnp.ones(num_tasks, bool),
+             jnp.zeros((num_tasks, num_sub), jnp.float32), key)
+
+    def step(loop, _):
+        meta_state, observation, carry, running, sub_returns, key = loop
+        key, env_key = jax.random.split(key)
+        carry, to_env = deterministic_step(params, carry, observation)
+        moved, view = advance(meta_fn, env_key, meta_state, to_env)
+        earned = jnp.where(running, moved.reward, 0.0)[:, None]  # [n, 1]
+        sub_returns = sub_returns + earned * jax.nn.one_hot(meta_state.sub_episode, num_sub)  # [n, K]
+        return (moved.meta_state, view, carry, running & ~moved.is_last, sub_returns, key), None
+
+    loop, _ = jax.lax.scan(step, start, None, length=meta_fn.meta_episode_length)
+    return loop[4]
+
+
+class HeldOutEvaluator:
+    """``evaluator(params) -> EvalResult`` on ``episodes`` fixed held-out tasks (compiled once)."""
+
+    def __init__(self, meta_fn: MetaEpisodeFn, deterministic_step: DeterministicStep,
+                 initial_carry: Callable[[int], Any], episodes: int = 100, seed: int = HELD_OUT_SEED):
+        self.tasks = held_out_tasks(meta_fn, episodes, seed)
+        self.task_set_hash = task_set_hash(self.tasks)
+        self._stacked = jax.tree_util.tree_map(lambda *leaves: jnp.asarray(np.stack(leaves)), *self.tasks)
+        self._carry = initial_carry(episodes)
+        self._run = jax.jit(lambda params, carry, tasks, key: run_deterministic(
+            meta_fn, deterministic_step, params, carry, tasks, key))
+
+    def __call__(self, params: Any) -> EvalResult:
+        sub_returns = np.asarray(self._run(params, self._carry, self._stacked, jax.random.PRNGKey(0)), np.float64)
+        return EvalResult(sub_returns.sum(-1), sub_returns, self.task_set_hash)

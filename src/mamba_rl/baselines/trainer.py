@@ -1,0 +1,141 @@
+"""``train_rl2`` / ``train_varibad``: the thin stateful loop around an agent's ``train_iterations``, with logging and
+held-out evaluation.
+
+Iterations run in compiled chunks (one ``jax.lax.scan`` of several collection + update iterations per call); after
+each chunk the per-iteration metrics come to the host, go to ``log_fn`` and the history, and the policy is scored on
+the fixed held-out tasks when an evaluation is due (and always at the end).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import jax
+import numpy as np
+
+from mamba_rl.baselines.held_out import HeldOutEvaluator
+from mamba_rl.baselines.rl2 import RL2, RL2Config
+from mamba_rl.baselines.varibad import VariBAD, VariBADConfig
+from mamba_rl.envs.core import FunctionalEnv
+from mamba_rl.envs.registry import make_functional
+from mamba_rl.evaluate import HELD_OUT_SEED
+
+
+@dataclass
+class TrainResult:
+    agent: Any  # RL2 or VariBAD
+    state: Any  # the agent's state (RL2State or VariBADState)
+    history: list[dict[str, float]] = field(default_factory=list)  # one row per iteration
+    evaluations: list[dict[str, Any]] = field(default_factory=list)  # one row per held-out evaluation
+
+    @property
+    def params(self) -> Any:
+        return self.state.params
+
+
+def resolve_functional_env(env: str | FunctionalEnv, env_kwargs: dict[str, Any] | None = None) -> FunctionalEnv:
+    """A functional env from an instance or an id (``PRN``, ``mamba_rl/Rooms3-v0``, ...)."""
+    if isinstance(env, FunctionalEnv):
+        if env_kwargs:
+            raise ValueError("env_kwargs apply to an env id, not to an env instance")
+        return env
+    functional = make_functional(env, **(env_kwargs or {}))
+    if functional is None:
+        raise ValueError(f"{env!r} has no functional (pure-JAX) form; the jitted baselines need one")
+    return functional
+
+
+def train_rl2(
+    env: str | FunctionalEnv,
+    total_steps: int,
+    seed: int = 0,
+    num_tasks: int | None = None,
+    config: RL2Config | None = None,
+    *,
+    env_kwargs: dict[str, Any] | None = None,
+    **loop_options: Any,
+) -> TrainResult:
+    """Train RL2 for at least ``total_steps`` env steps; ``loop_options`` as ``train_agent``'s."""
+    config = config or RL2Config()
+    if num_tasks is not None:
+        config = config.replace(num_tasks=num_tasks)
+    return train_agent(RL2(resolve_functional_env(env, env_kwargs), config), total_steps, seed, **loop_options)
+
+
+def train_varibad(
+    env: str | FunctionalEnv,
+    total_steps: int,
+    seed: int = 0,
+    num_tasks: int | None = None,
+    config: VariBADConfig | None = None,
+    *,
+    env_kwargs: dict[str, Any] | None = None,
+    **loop_options: Any,
+) -> TrainResult:
+    """Train VariBAD for at least ``total_steps`` env steps; ``loop_options`` as ``train_agent``'s."""
+    config = config or VariBADConfig()
+    if num_tasks is not None:
+        config = config.replace(num_tasks=num_tasks)
+    return train_agent(VariBAD(resolve_functional_env(env, env_kwargs), config), total_steps, seed, **loop_options)
+
+
+def train_agent(
+    agent: Any,
+    total_steps: int,
+    seed: int = 0,
+    *,
+    eval_every_steps: int = 1_000_000,
+    eval_episodes: int = 100,
+    eval_seed: int = HELD_OUT_SEED,
+    iterations_per_call: int = 10,
+    max_seconds: float | None = None,
+    log_fn: Callable[[dict[str, Any]], None] | None = None,
+) -> TrainResult:
+    """Train ``agent`` (``RL2`` or ``VariBAD``) for at least ``total_steps`` env steps (whole iterations of N x T).
+
+    ``log_fn`` receives every iteration's row (``env_steps``, ``wall_clock_s``, ``iteration``, the PPO metrics and
+    ``episode_return``, the mean return of the meta-episodes finished in that iteration) and every evaluation's row
+    (``held_out_return_mean``, ``held_out_return_std``, ``held_out_sub_means``, ``task_set_hash``). Evaluations run
+    before training, when ``eval_every_steps`` more steps were taken since the last one (checked after each chunk)
+    and at the end. ``max_seconds`` stops early (after the chunk that passes it) on a wall-clock budget.
+    """
+    evaluator = HeldOutEvaluator(agent.meta_fn, agent.deterministic_step, agent.initial_carry, eval_episodes,
+                                 eval_seed)
+    log = log_fn or (lambda row: None)
+    num_iterations = max(1, math.ceil(total_steps / agent.steps_per_iteration))
+    start = time.perf_counter()
+    state = agent.init(jax.random.PRNGKey(seed))
+    result = TrainResult(agent, state)
+
+    def evaluate(env_steps: int) -> None:
+        scores = evaluator(result.state.params)
+        row = {"env_steps": env_steps, "wall_clock_s": time.perf_counter() - start,
+               "held_out_return_mean": float(scores.returns.mean()), "held_out_return_std": float(scores.returns.std()),
+               "held_out_sub_means": scores.sub_returns.mean(0).tolist(), "task_set_hash": scores.task_set_hash}
+        result.evaluations.append(row)
+        log(row)
+
+    evaluate(0)
+    done, last_eval = 0, 0
+    while done < num_iterations:
+        chunk = min(iterations_per_call, num_iterations - done)
+        result.state, metrics = agent.train_iterations(result.state, num_iterations=chunk)
+        metrics = jax.device_get(metrics)  # each [chunk]
+        elapsed = time.perf_counter() - start
+        for i in range(chunk):
+            row = {"iteration": done + i + 1, "env_steps": (done + i + 1) * agent.steps_per_iteration,
+                   "wall_clock_s": elapsed, **{name: float(np.asarray(v)[i]) for name, v in metrics.items()}}
+            result.history.append(row)
+            log(row)
+        done += chunk
+        env_steps = done * agent.steps_per_iteration
+        out_of_time = max_seconds is not None and time.perf_counter() - start >= max_seconds
+        if env_steps - last_eval >= eval_every_steps or done == num_iterations or out_of_time:
+            evaluate(env_steps)
+            last_eval = env_steps
+        if out_of_time:
+            break
+    return result
