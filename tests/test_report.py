@@ -296,15 +296,17 @@ def test_report_writes_markdown_with_image_files(report):
     text = files.markdown.read_text(encoding="utf-8")
     links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
     assert {"report_files/curves_PRN.png", "report_files/sub_episodes.png",
-            "report_files/meta_episode_Rooms-3.png", "report_files/belief_Rooms-3_mamba.png"} <= set(links)
+            "report_files/meta_episode_Rooms-3.png", "report_files/belief_Rooms-3_mamba.png",
+            "report_files/policy_Rooms-3_mamba.png"} <= set(links)
     for link in links:
         assert (root / link).read_bytes().startswith(PNG_SIGNATURE)
     for expected in ("hash-PRN", "held-out seed 1000003", "4 episodes", "228.0 ± 2.2", "242.2 ± 7.9",
                      "PRN/mamba/seed_7", "no best checkpoint", "first evaluation within 5%", "twice",
-                     "not available yet", "What the world model believes", "mamba seed 1 (best checkpoint)",
-                     "Rooms-3, dreamer-tune: no belief picture"):
+                     "What the world model believes", "mamba seed 1 (best checkpoint)",
+                     "Rooms-3, dreamer-tune: no belief picture", "Rooms-3, mamba seed 1 (best checkpoint): return",
+                     "PRN, mamba: no trained-policy picture"):
         assert expected in text, expected
-    assert "Rooms belief picture" not in text  # no longer listed as not done
+    assert "not available yet" not in text and "Not in this report" not in text
 
 
 def test_report_html_is_self_contained(report):
@@ -313,12 +315,49 @@ def test_report_html_is_self_contained(report):
     assert not re.search(r"""(src|href)\s*=\s*["']?\s*(https?:)?//""", page, flags=re.I)
     assert "<script" not in page.lower()
     images = re.findall(r"<img\b[^>]*>", page)
-    assert len(images) >= 6  # 2 curves, the sub-episode bars, 2 pictures, 1 belief picture
+    assert len(images) >= 7  # 2 curves, the sub-episode bars, 2 scripted + 1 trained pictures, 1 belief
     for tag in images:
         source = re.search(r'src="([^"]*)"', tag).group(1)
         assert source.startswith("data:image/png;base64,")
         assert base64.b64decode(source.split(",", 1)[1], validate=True).startswith(PNG_SIGNATURE)
     assert "228.0 ± 2.2" in page and "Rooms-3: the 2nd sub-episode beats the 1st for mamba" in page
+
+
+BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
+# Appended to a copy of the page: after load, every image's decoded and laid-out size and the tables, as JSON in an
+# attribute of <body> that --dump-dom prints.
+RENDER_CHECK = """<script>
+window.addEventListener("load", () => {
+  const images = [...document.images].map(i => ({ok: i.complete && i.naturalWidth > 0,
+                                                 width: i.getBoundingClientRect().width, alt: i.alt}));
+  const tables = [...document.querySelectorAll("table")].map(t => ({rows: t.rows.length,
+                                                                    width: t.getBoundingClientRect().width}));
+  document.body.setAttribute("data-render-check", JSON.stringify({images, tables}));
+});
+</script>"""
+
+
+def test_report_renders_in_a_headless_browser(report, tmp_path):
+    import html
+    import shutil
+    import subprocess
+
+    browser = next((shutil.which(name) for name in BROWSERS if shutil.which(name)), None)
+    if browser is None:
+        pytest.skip("no Chromium on this machine (apt-get install chromium): the page is not opened in a browser")
+    _, files = report
+    page = files.html.read_text(encoding="utf-8").replace("</body>", RENDER_CHECK + "</body>")
+    copy = tmp_path / "page.html"
+    copy.write_text(page, encoding="utf-8")
+    result = subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=10000",
+                             "--dump-dom", copy.as_uri()], capture_output=True, text=True, timeout=120)
+    found = re.search(r'data-render-check="([^"]*)"', result.stdout)
+    assert found, f"no render check in the dumped page (exit {result.returncode}): {result.stderr[-2000:]}"
+    check = json.loads(html.unescape(found.group(1)))
+    assert len(check["images"]) == len(re.findall(r"<img\b", files.html.read_text(encoding="utf-8"))) >= 7
+    for image in check["images"]:
+        assert image["ok"] and image["width"] > 100, image
+    assert len(check["tables"]) >= 3 and all(t["rows"] >= 2 and t["width"] > 100 for t in check["tables"])
 
 
 def test_cli_report_without_pictures(tmp_path, capsys):

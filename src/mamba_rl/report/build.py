@@ -19,10 +19,6 @@ from mamba_rl.report.tables import (
     sub_episode_sentence,
 )
 
-NOT_DONE = [
-    "Meta-episode pictures of the trained policies: a trained policy's own rollout picture is not available yet "
-    "(the pictures above are the scripted reference policies).",
-]
 
 
 @dataclass(frozen=True)
@@ -140,13 +136,23 @@ def picture_blocks(sweep: Sweep, images: Path, pictures: bool) -> list[Block]:
     blocks: list[Block] = [Heading("Meta-episode pictures")]
     if not pictures:
         return blocks + [Paragraph("Not drawn (`--no-pictures`).")]
-    blocks.append(Paragraph("The scripted reference policy on one held-out task of each env (task seed 0), sub-episode "
-                            "1 in red, 2 in green, 3 in blue, as `mamba-rl envs --show ID` draws it. These are not "
-                            "the trained agents: a trained policy's own rollout picture is not available yet."))
+    checkpoint = sweep.main_checkpoint
+    blocks.append(Paragraph("For each env, the scripted reference policy on one held-out task (task seed 0, as "
+                            "`mamba-rl envs --show ID` draws it), then the best seed of each method "
+                            f"(`{checkpoint}` checkpoint) on the first task of the held-out set (as `mamba-rl eval "
+                            "RUN --show` draws it); sub-episode 1 in red, 2 in green, 3 in blue."))
     for env in sweep.envs:
         path, why = figures.meta_episode_picture(sweep.env_id(env), images / f"meta_episode_{_file_name(env)}.png")
         blocks.append(Image(path, f"{env} scripted meta-episode", f"{env}: scripted reference policy") if path
                       else Paragraph(f"{env}: no picture ({why})."))
+        for preset in sweep.presets:
+            group = sweep.group(env, preset)
+            if group is None:
+                continue
+            path, caption = figures.policy_picture(
+                sweep, group, images / f"policy_{_file_name(env)}_{_file_name(preset)}.png", checkpoint)
+            blocks.append(Image(path, f"{env} {preset} meta-episode", caption) if path
+                          else Paragraph(f"{env}, {preset}: no trained-policy picture ({caption})."))
     return blocks + belief_blocks(sweep, images)
 
 
@@ -209,7 +215,6 @@ def notes_blocks(sweep: Sweep) -> list[Block]:
                                                 for s in skipped], numeric=False))
     else:
         blocks.append(Paragraph("None: every run directory found was evaluated."))
-    blocks += [Heading("Not in this report"), Bullets(NOT_DONE)]
     return blocks
 
 

@@ -1,5 +1,5 @@
 """The report's PNGs (matplotlib, no display needed): learning curves per env, returns per sub-episode (the paper's
-Figure 4 as grouped bars), a scripted meta-episode picture per env, and for Rooms the world model's belief about the
+Figure 4 as grouped bars), a scripted and a trained meta-episode picture per env, and for Rooms the world model's belief about the
 goals during one meta-episode of a trained run (the paper's Figure 2)."""
 
 from __future__ import annotations
@@ -158,6 +158,25 @@ def best_run_dir(sweep: Sweep, group: Group, checkpoint: str) -> tuple[Path, int
         return None
     run = max(scored, key=lambda pair: pair[0])[1]
     return sweep.root / run.record["run_dir"], run.seed
+
+
+def policy_picture(sweep: Sweep, group: Group, path: Path, checkpoint: str) -> tuple[Path | None, str]:
+    """One meta-episode of the group's best seed at ``checkpoint`` on the first held-out task, drawn as
+    `mamba-rl eval --show` draws it; (path, caption) or (None, why there is none)."""
+    best = best_run_dir(sweep, group, checkpoint)
+    if best is None:
+        return None, f"no run with a {checkpoint} checkpoint result"
+    run_dir, seed = best
+    try:
+        from mamba_rl.evaluate import load_policy
+        from mamba_rl.viz.policy_pictures import draw_policy_meta_episode
+
+        drawn = draw_policy_meta_episode(load_policy(run_dir, checkpoint), path.parent, name=path.stem, gif=False)
+        subs = ", ".join(f"{value:.1f}" for value in drawn["sub_episode_returns"])
+        return drawn["picture"], (f"{group.env}, {group.preset} seed {seed} ({checkpoint} checkpoint): return "
+                                  f"{drawn['return']:.1f} (sub-episodes {subs})")
+    except Exception as error:  # a run without a loadable policy, a missing simulator extra
+        return None, f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"
 
 
 def belief_picture(sweep: Sweep, group: Group, path: Path, checkpoint: str,
