@@ -74,6 +74,7 @@ def discrete():
 
 # ----------------------------------------------------------------------------- train_step
 
+@pytest.mark.slow
 def test_train_step_returns_finite_metrics(continuous):
     assert continuous["agent"].reinforce is False  # actor_grad auto + continuous: through the dynamics
     for metrics in (continuous["metrics1"], continuous["metrics2"]):
@@ -87,12 +88,14 @@ def test_train_step_returns_finite_metrics(continuous):
     assert continuous["metrics1"]["critic/grad_norm"] > 0
 
 
+@pytest.mark.slow
 def test_train_step_increments_updates(continuous):
     assert int(continuous["state0"].updates) == 0
     assert int(continuous["state1"].updates) == 1
     assert int(continuous["state2"].updates) == 2
 
 
+@pytest.mark.slow
 def test_train_step_changes_world_model_actor_and_critic(continuous):
     s0, s1 = continuous["state0"], continuous["state1"]
     assert any_leaf_differs(s0.world_model, s1.world_model)
@@ -103,6 +106,7 @@ def test_train_step_changes_world_model_actor_and_critic(continuous):
     assert any_leaf_differs(s0.actor_opt, s1.actor_opt)
 
 
+@pytest.mark.slow
 def test_return_norm_is_updated(continuous):
     s0, s1 = continuous["state0"], continuous["state1"]
     assert float(s0.return_norm.low) == 0.0 and float(s0.return_norm.high) == 0.0
@@ -110,6 +114,7 @@ def test_return_norm_is_updated(continuous):
     assert float(s1.return_norm.low) <= float(s1.return_norm.high)
 
 
+@pytest.mark.slow
 def test_slow_critic_starts_as_the_critic_and_moves_by_the_ema_fraction(continuous):
     s0, s1, s2 = continuous["state0"], continuous["state1"], continuous["state2"]
     fraction = continuous["agent"].config.slow_critic_fraction
@@ -143,6 +148,7 @@ def random_carry(agent, n, seed):
                        jax.random.uniform(key_a, (n, agent.action_dim), minval=-1, maxval=1))
 
 
+@pytest.mark.slow
 def test_act_continuous_shape_and_range(continuous):
     agent, state = continuous["agent"], continuous["state1"]
     n = N
@@ -164,6 +170,7 @@ def test_act_continuous_shape_and_range(continuous):
     assert np.abs(np.asarray(a1) - np.asarray(a2)).max() > 1e-3
 
 
+@pytest.mark.slow
 def test_act_with_is_first_ignores_the_carry(continuous):
     agent, state = continuous["agent"], continuous["state1"]
     n = N
@@ -180,6 +187,7 @@ def test_act_with_is_first_ignores_the_carry(continuous):
     assert np.abs(np.asarray(kept[0][1].deter) - np.asarray(kept[1][1].deter)).max() > 1e-4
 
 
+@pytest.mark.slow
 def test_act_resets_only_the_flagged_environments(continuous):
     agent, state = continuous["agent"], continuous["state1"]
     n = N
@@ -195,6 +203,7 @@ def test_act_resets_only_the_flagged_environments(continuous):
 
 # ----------------------------------------------------------------------------- discrete actions
 
+@pytest.mark.slow
 def test_discrete_agent_uses_reinforce_and_trains(discrete):
     agent = discrete["agent"]
     assert agent.reinforce is True  # actor_grad auto + discrete
@@ -207,6 +216,7 @@ def test_discrete_agent_uses_reinforce_and_trains(discrete):
     assert metrics["actor/entropy"] > 0
 
 
+@pytest.mark.slow
 def test_discrete_act_is_one_hot(discrete):
     agent, state = discrete["agent"], discrete["state1"]
     n = N
@@ -227,6 +237,7 @@ def test_discrete_act_is_one_hot(discrete):
 
 # ----------------------------------------------------------------------------- determinism
 
+@pytest.mark.slow
 def test_same_seed_same_initial_params_and_other_seed_differs(continuous):
     again = DreamerAgent(tiny_config(), OBS_DIM, 2, discrete=False).init_state()
     for a, b in zip(leaves(continuous["state0"]), leaves(again)):
@@ -236,6 +247,7 @@ def test_same_seed_same_initial_params_and_other_seed_differs(continuous):
     assert any_leaf_differs(continuous["state0"].actor, other.actor)
 
 
+@pytest.mark.slow
 def test_train_step_is_deterministic(continuous):
     agent, batch = continuous["agent"], continuous["batch"]
     state, metrics = agent.train_step(agent.init_state(), batch, jax.random.PRNGKey(1))
@@ -248,6 +260,7 @@ def test_train_step_is_deterministic(continuous):
     assert any_leaf_differs(continuous["state1"].world_model, other.world_model)
 
 
+@pytest.mark.slow
 def test_bfloat16_compute_keeps_float32_state_and_tracks_float32(continuous):
     """compute_dtype=bfloat16 (DreamerV3's default) runs the matmuls in bfloat16 only: the parameters, the
     optimiser state, the recurrent carry and the losses stay float32, and the first update's losses agree

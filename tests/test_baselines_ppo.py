@@ -105,6 +105,7 @@ def test_ppo_update_uses_whole_task_sequences_and_moves_the_policy_towards_advan
     assert np.isfinite(float(metrics["grad_norm"])) and float(metrics["grad_norm"]) > 0
 
 
+@pytest.mark.slow
 def test_gru_unroll_gradient_matches_automatic_differentiation():
     num_steps, batch, hidden = 9, 3, 5
     keys = jax.random.split(jax.random.PRNGKey(1), 6)

@@ -6,6 +6,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from mamba_rl.baselines import RL2, RL2Config, train_rl2
 from mamba_rl.baselines.held_out import HeldOutEvaluator
@@ -16,6 +17,7 @@ from mamba_rl.envs.rooms import Rooms
 from mamba_rl.evaluate import HELD_OUT_SEED, make_env, run_meta_episodes, task_set_hash
 
 
+@pytest.mark.slow
 def test_rl2_trains_on_prn_end_to_end_with_finite_metrics():
     rows = []
     result = train_rl2("PRN", total_steps=9_000, seed=0, num_tasks=16, eval_episodes=20, iterations_per_call=1,
@@ -34,6 +36,7 @@ def test_rl2_trains_on_prn_end_to_end_with_finite_metrics():
     assert jax.tree_util.tree_all(jax.tree_util.tree_map(lambda x: bool(jnp.isfinite(x).all()), result.params))
 
 
+@pytest.mark.slow
 def test_held_out_evaluation_matches_run_meta_episodes_on_rooms():
     """The jitted evaluation scores like `evaluate.run_meta_episodes` stepping the project's vector env."""
     env = Rooms(num_rooms=3)
@@ -93,6 +96,7 @@ class TwoArmedBandit(FunctionalEnv):
         return jnp.zeros(1, jnp.float32)
 
 
+@pytest.mark.slow
 def test_rl2_learns_to_remember_the_good_arm():
     config = RL2Config(hidden_dim=32, head_units=(32,)).replace(entropy_coef=0.01, gamma=0.9)
     result = train_rl2(TwoArmedBandit(), total_steps=256 * 10 * 80, seed=0, num_tasks=256, config=config,

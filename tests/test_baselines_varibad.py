@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import pytest
 from flax import nnx
 
 from mamba_rl.baselines import VariBAD, VariBADConfig, train_varibad
@@ -80,6 +81,7 @@ def test_elbo_decodes_every_reward_from_every_belief_and_takes_kl_to_the_previou
     np.testing.assert_allclose(loss, reconstruction + 0.5 * kl, rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_elbo_subsampling_scales_like_the_full_sum():
     """E ELBO terms of H + 1 and D decode targets of H, drawn uniformly: on average E / (H + 1) of the KL sum and
     E * D / ((H + 1) * H) of the reconstruction sum."""
@@ -128,6 +130,7 @@ def test_buffer_keeps_the_newest_meta_episodes():
     assert set(np.asarray(drawn.rewards[:, 0]).astype(int)) == {2, 3, 4, 5, 6}
 
 
+@pytest.mark.slow
 def test_policy_gradient_does_not_reach_the_encoder():
     agent = VariBAD(PointRobotNavigation(sub_episode_length=5), VariBADConfig(num_tasks=8).replace(buffer_size=8))
     params = agent.init(jax.random.PRNGKey(0)).params
@@ -143,6 +146,7 @@ def test_policy_gradient_does_not_reach_the_encoder():
     assert max(float(jnp.abs(g).max()) for g in jax.tree_util.tree_leaves(grads["policy"])) > 0.0
 
 
+@pytest.mark.slow
 def test_varibad_trains_on_prn_end_to_end_with_finite_metrics():
     config = VariBADConfig().replace(buffer_size=64)
     result = train_varibad("PRN", total_steps=9_000, seed=0, num_tasks=16, config=config, eval_episodes=20,

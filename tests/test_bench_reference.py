@@ -30,6 +30,7 @@ def test_a_failing_reference_worker_reports_its_error(tmp_path, monkeypatch):
     assert "before printing 'READY '" in str(raised.value)
 
 
+@pytest.mark.slow
 def test_update_timer_runs_updates_that_change_the_state():
     tiny = {"deter": 16, "hidden": 8, "stoch": 2, "classes": 2, "units": 8, "encoder_units": 8, "encoder_layers": 1,
             "batch_size": 2, "imag_starts": 4, "wm_indices": 4, "tensorboard": False,

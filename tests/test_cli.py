@@ -90,6 +90,7 @@ def cli_run(tmp_path_factory):
     return run_dir, code
 
 
+@pytest.mark.slow
 def test_cli_train_writes_a_run(cli_run):
     run_dir, code = cli_run
     assert code == 0
@@ -104,6 +105,7 @@ def test_cli_train_writes_a_run(cli_run):
     assert not (run_dir / "tb").exists()
 
 
+@pytest.mark.slow
 def test_cli_eval_writes_summary(cli_run, capsys):
     run_dir, code = cli_run
     assert code == 0
@@ -137,6 +139,7 @@ def _capture_resumed_steps(monkeypatch):
     return seen
 
 
+@pytest.mark.slow
 def test_cli_resume_with_steps_extends_the_budget(cli_run, monkeypatch):
     run_dir, _ = cli_run
     seen = _capture_resumed_steps(monkeypatch)
@@ -145,6 +148,7 @@ def test_cli_resume_with_steps_extends_the_budget(cli_run, monkeypatch):
     assert steps == 400 and env_steps >= 300
 
 
+@pytest.mark.slow
 def test_cli_resume_without_steps_keeps_the_saved_budget(cli_run, monkeypatch):
     run_dir, _ = cli_run
     saved_steps = json.loads((run_dir / "config.json").read_text())["steps"]  # an earlier resume may extend it
@@ -154,6 +158,7 @@ def test_cli_resume_without_steps_keeps_the_saved_budget(cli_run, monkeypatch):
     assert seen[0][0] == saved_steps >= 300
 
 
+@pytest.mark.slow
 def test_cli_train_into_existing_run_dir_is_refused(cli_run, capsys):
     run_dir, _ = cli_run
     capsys.readouterr()

@@ -232,6 +232,7 @@ def _forgetful(policy_state, obs):
     return escape_room_reference_policy(policy_state, obs)
 
 
+@pytest.mark.slow
 def test_reference_policy_finds_and_remembers_the_door():
     held_out = held_out_tasks(ENV, 200, seed=12345)
     init = escape_room_reference_policy_init()

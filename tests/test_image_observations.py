@@ -93,6 +93,7 @@ def test_vector_env_without_features_still_has_a_vector():
     assert vector.obs_dim == 0 and vector.reset()[VECTOR_KEY].shape == (1, 0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shape, stages, grid", [((64, 64, 3), 4, 4), ((16, 16, 3), 2, 4), ((8, 8, 1), 1, 4)])
 def test_conv_encoder_and_decoder_shapes(shape, stages, grid):
     assert image_stages(shape) == stages
@@ -105,6 +106,7 @@ def test_conv_encoder_and_decoder_shapes(shape, stages, grid):
     assert decoder.loss(jnp.zeros((2, 5, 10)), images).shape == (2, 5)
 
 
+@pytest.mark.slow
 def test_conv_chunks_give_the_same_values_and_gradients():
     """conv_chunk only changes how many frames the convs take at a time (and what the backward pass keeps): the
     embeddings, the decoder's losses and every gradient match the all-at-once networks, a short last chunk too."""
@@ -170,6 +172,7 @@ def test_replay_keeps_images_as_uint8(tmp_path):
     assert stored.stat().st_size < 4 * SIZE * SIZE * 3  # smaller than the raw images alone: written compressed
 
 
+@pytest.mark.slow
 def test_tiny_training_run_on_an_image_env(tmp_path):
     tiny = {"deter": 32, "hidden": 16, "stoch": 4, "classes": 4, "units": 16, "encoder_units": 16, "cnn_depth": 4,
             "encoder_layers": 1, "batch_size": 2, "imag_starts": 4, "wm_indices": 4, "num_envs": 2,

@@ -54,6 +54,7 @@ def restore(run_dir, agent):
         checkpointer.close()
 
 
+@pytest.mark.slow
 def test_each_seed_is_an_ordinary_run_directory(runs):
     multi_dir = runs["root"] / "multi"
     base = {k: v for k, v in runs["config"].to_dict().items() if k != "seed"}
@@ -69,6 +70,7 @@ def test_each_seed_is_an_ordinary_run_directory(runs):
         assert load_policy(run_dir, "best").act(np.zeros((3, 4), np.float32), np.ones(3, bool)).shape == (3, 2)
 
 
+@pytest.mark.slow
 def test_a_seed_trained_beside_another_follows_its_single_run(runs):
     """Same keys, replay samples and tasks as alone; only batched-matmul rounding may differ."""
     multi, single = runs["multi"].trainers[1], runs["single"]
@@ -90,6 +92,7 @@ def test_a_seed_trained_beside_another_follows_its_single_run(runs):
     assert runs["summaries"][1]["return_mean"] == pytest.approx(runs["single_summary"]["return_mean"], abs=1e-3)
 
 
+@pytest.mark.slow
 def test_seeds_differ(runs):
     first, second = runs["multi"].trainers
     assert not np.allclose(first.replay[0]["action"], second.replay[0]["action"])
@@ -97,6 +100,7 @@ def test_seeds_differ(runs):
     assert any(not np.allclose(a, b) for a, b in leaves)
 
 
+@pytest.mark.slow
 def test_a_seed_that_owes_no_update_keeps_its_state(runs):
     multi, single = runs["multi"], runs["single"]
     trainers = multi.trainers
@@ -118,6 +122,7 @@ def test_a_seed_that_owes_no_update_keeps_its_state(runs):
         np.testing.assert_allclose(np.asarray(a[0]), np.asarray(b), rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_seeds_with_different_configs_are_refused(tmp_path):
     config = run_config()
     with pytest.raises(ValueError, match="batch_size"):
@@ -127,6 +132,7 @@ def test_seeds_with_different_configs_are_refused(tmp_path):
         MultiSeedTrainer([config, config], [tmp_path / "a", tmp_path / "b"], progress=False)
 
 
+@pytest.mark.slow
 def test_cli_seeds_trains_each_seed_into_its_own_directory(tmp_path, monkeypatch, capsys):
     import mamba_rl.multi_seed
 
@@ -145,6 +151,7 @@ def test_cli_seeds_trains_each_seed_into_its_own_directory(tmp_path, monkeypatch
     assert str(tmp_path / "seed_3") in out.replace("\n", "")
 
 
+@pytest.mark.slow
 def test_cli_seeds_bad_input(tmp_path, capsys):
     with pytest.raises(SystemExit, match="not both"):
         main(["train", "--seeds", "0,1", "--seed", "2", "--logdir", str(tmp_path)])
@@ -155,6 +162,7 @@ def test_cli_seeds_bad_input(tmp_path, capsys):
         main(["train", "--seeds", "0,1", "--resume", "--logdir", str(tmp_path)])
 
 
+@pytest.mark.slow
 def test_bench_times_seeds_as_one_batched_update():
     from mamba_rl.bench import measure_seed_scaling
 

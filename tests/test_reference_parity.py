@@ -102,6 +102,7 @@ def _rssm_shares(init: str, seeds=range(5)) -> dict[str, dict[str, float]]:
     return {name: {part: float(np.mean(v)) for part, v in parts.items()} for name, parts in out.items()}
 
 
+@pytest.mark.slow
 def test_rssm_input_variance_shares_at_init_match_the_reference():
     ours = _rssm_shares("reference")
     for layer, parts in ours.items():
@@ -140,6 +141,7 @@ def _reference_modules():
     }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(INIT["modules"]))
 def test_head_and_conv_weight_statistics_match_the_reference(name):
     ours = _linear_kernels(_reference_modules()[name])
@@ -175,6 +177,7 @@ def _batch(obs: np.ndarray) -> Batch:
                  is_first=jnp.asarray(is_first), is_terminal=jnp.zeros((b, t), bool), mask=jnp.ones((b, t)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kl_steps", ["all", "indices"])
 def test_kl_over_every_step_sees_observations_the_loss_indices_miss(kl_steps):
     """Perturb an observation after every loss index: only `kl_steps='all'` makes the loss depend on it."""
@@ -195,6 +198,7 @@ def test_kl_over_every_step_sees_observations_the_loss_indices_miss(kl_steps):
 
 # ----------------------------------------------------------------------------- imagination horizon
 
+@pytest.mark.slow
 @pytest.mark.parametrize("horizon", [2, 5])
 def test_imagination_horizon_counts_states_including_the_start(horizon):
     config = make_config("mamba", "PRN", {**TINY, "imag_horizon": horizon})
@@ -243,6 +247,7 @@ def _fit_world_model(reward_rule: str, updates: int = 250) -> float:
     return float(np.mean(losses[-50:]))
 
 
+@pytest.mark.slow
 def test_multi_heads_fit_a_reward_that_only_the_previous_step_reveals():
     """The multi-reward head sees another step's latent (reference pairing) and the embedding of step t-1, so it
     can predict r_t = [o_{t-1} > 0] only through that embedding: it gets near the two-hot floor (~0.35), where a

@@ -290,6 +290,7 @@ def test_seed_band_interpolates_onto_the_common_range():
 # ----------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_report_writes_markdown_with_image_files(report):
     root, files = report
     assert files.markdown == root / "report.md" and files.html == root / "report.html"
@@ -309,6 +310,7 @@ def test_report_writes_markdown_with_image_files(report):
     assert "not available yet" not in text and "Not in this report" not in text
 
 
+@pytest.mark.slow
 def test_report_html_is_self_contained(report):
     _, files = report
     page = files.html.read_text(encoding="utf-8")
@@ -337,6 +339,7 @@ window.addEventListener("load", () => {
 </script>"""
 
 
+@pytest.mark.slow
 def test_report_renders_in_a_headless_browser(report, tmp_path):
     import html
     import shutil

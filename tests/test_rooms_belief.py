@@ -58,6 +58,7 @@ def test_shortest_paths_reach_their_cell_in_the_fewest_moves():
     assert len(paths[(6, 2)]) == 1 + 5 + 1  # out through the corridor (middle row), then up: 7 moves
 
 
+@pytest.mark.slow
 def test_the_reward_is_read_at_each_paths_arrival_step(policy):
     agent = policy.agent
     # The reward head starts at zero (every prediction 0): perturb every weight so that the steps differ.
@@ -83,6 +84,7 @@ def test_the_reward_is_read_at_each_paths_arrival_step(policy):
     assert not np.isclose(float(per_step[1][0]), float(per_step[2][0]))  # the step read does matter
 
 
+@pytest.mark.slow
 def test_a_traced_meta_episode_and_its_picture(policy, tmp_path):
     env = rooms_env(policy.config.env_id, policy.config.env_kwargs)
     assert env is not None and env.num_rooms == 2

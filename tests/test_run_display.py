@@ -123,6 +123,7 @@ TINY = dict(deter=32, hidden=16, stoch=4, classes=4, units=16, encoder_units=32,
             env_kwargs={"sub_episode_length": 5, "num_sub_episodes": 2})
 
 
+@pytest.mark.slow
 def test_training_episode_return_is_logged_to_metrics_and_tensorboard(tmp_path, capsys):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 

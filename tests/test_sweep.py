@@ -70,6 +70,7 @@ def sequential_sweep(tmp_path_factory, sweep_env):
 
 # ----------------------------------------------------------------------------- the sequential backend end to end
 
+@pytest.mark.slow
 def test_each_combination_is_an_ordinary_run_with_a_final_evaluation(sequential_sweep):
     out = sequential_sweep["out"]
     assert sorted(str(p.relative_to(out)) for p in out.glob("*/*/seed_*")) == ["PRN/mamba/seed_0",
@@ -86,6 +87,7 @@ def test_each_combination_is_an_ordinary_run_with_a_final_evaluation(sequential_
     assert len(hashes) == 1, "every run is scored on the same held-out tasks"
 
 
+@pytest.mark.slow
 def test_the_plan_lists_every_run_with_its_estimate(sequential_sweep):
     plan, out = sequential_sweep["plan"], sequential_sweep["out"]
     assert [(r["env"], r["preset"], r["seed"], r["status"]) for r in plan["runs"]] == [
@@ -100,6 +102,7 @@ def test_the_plan_lists_every_run_with_its_estimate(sequential_sweep):
     assert "PRN" in printed and "estimated" in printed and "2 of 2 runs to train" in printed
 
 
+@pytest.mark.slow
 def test_the_status_file_records_each_run_before_and_after(sequential_sweep):
     status = sequential_sweep["status"]
     assert status["finished"] is not None and status["wall_s"] > 0
@@ -110,6 +113,7 @@ def test_the_status_file_records_each_run_before_and_after(sequential_sweep):
             "task_set_hash"]
 
 
+@pytest.mark.slow
 def test_the_same_sweep_again_redoes_nothing(sequential_sweep, sweep_env):
     out = sequential_sweep["out"]
     before = file_times(out / "PRN")
@@ -124,6 +128,7 @@ def test_the_same_sweep_again_redoes_nothing(sequential_sweep, sweep_env):
         assert row["earlier"]["wall_s"] == first[row["seed"]]["wall_s"]  # the first sweep's measurement is kept
 
 
+@pytest.mark.slow
 def test_a_run_sweeping_to_more_steps_is_resumed_not_restarted(sequential_sweep, sweep_env, tmp_path):
     out = tmp_path / "more"
     shutil.copytree(sequential_sweep["out"], out)
@@ -147,6 +152,7 @@ def test_a_run_sweeping_to_more_steps_is_resumed_not_restarted(sequential_sweep,
     assert file_times(run_dir(out, 1)) == other_seed, "seed 1 is not in this sweep"
 
 
+@pytest.mark.slow
 def test_plan_reads_each_status_from_the_run_directory(sequential_sweep, tmp_path):
     out = tmp_path / "states"
     shutil.copytree(sequential_sweep["out"], out)
@@ -213,6 +219,7 @@ def sweep_args(out, *options, seeds="2"):
             "--no-progress", *options, *set_args(TINY_SETTINGS)]
 
 
+@pytest.mark.slow
 def test_a_failing_run_is_reported_and_the_others_go_on(tmp_path, monkeypatch, capsys):
     trained = []
 
@@ -240,6 +247,7 @@ def test_a_failing_run_is_reported_and_the_others_go_on(tmp_path, monkeypatch, c
     (["--env", "PRN", "mamba_rl/PRN-v0"], ["same environment"]),
     (["--preset", "mamba", "mamba"], ["--preset", "more than once"]),
 ])
+@pytest.mark.slow
 def test_bad_input_exits_2_naming_it(tmp_path, capsys, options, named):
     code = main(sweep_args(tmp_path / "out") + options)  # a later --env / --preset replaces the earlier one
     assert code == 2
@@ -253,6 +261,7 @@ def test_bad_input_exits_2_naming_it(tmp_path, capsys, options, named):
     (["--steps", "0"], "--steps"), (["--steps", "many"], "--steps"), (["--workers", "0"], "--workers"),
     (["--seeds", "0"], "--seeds"), (["--seeds", "1,1"], "--seeds"), (["--backend", "slurm"], "--backend"),
 ])
+@pytest.mark.slow
 def test_bad_option_values_are_argparse_errors(tmp_path, capsys, options, named):
     with pytest.raises(SystemExit) as info:
         main(sweep_args(tmp_path / "out") + options)
@@ -260,6 +269,7 @@ def test_bad_option_values_are_argparse_errors(tmp_path, capsys, options, named)
     assert named in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_missing_steps_is_an_argparse_error(tmp_path, capsys):
     with pytest.raises(SystemExit) as info:
         main(["sweep", "--env", "PRN", "--seeds", "2", "--out", str(tmp_path)])
@@ -267,6 +277,7 @@ def test_missing_steps_is_an_argparse_error(tmp_path, capsys):
     assert "--steps" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_ray_backend_without_ray_names_the_extra(tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
     assert main(sweep_args(tmp_path / "out", "--backend", "ray")) == 2
@@ -274,6 +285,7 @@ def test_ray_backend_without_ray_names_the_extra(tmp_path, monkeypatch, capsys):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_dry_run_prints_the_plan_and_writes_nothing(tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("COLUMNS", "200")
     assert main(sweep_args(tmp_path / "out", "--dry-run", "--preset", "mamba", "dreamer-tune")) == 0
@@ -282,12 +294,14 @@ def test_dry_run_prints_the_plan_and_writes_nothing(tmp_path, capsys, monkeypatc
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_env_directory_names():
     assert env_dir_name("mamba_rl/PRN-v0") == env_dir_name("PRN") == "PRN"
     assert env_dir_name("mamba_rl/Rooms3-v0") == env_dir_name("Rooms-3") == "Rooms-3"
     assert env_dir_name("my_pkg.envs:Thing/Env-v1") == "my_pkg.envs_Thing_Env-v1"
 
 
+@pytest.mark.slow
 def test_seed_counts_and_lists():
     assert parse_seeds("4") == [0, 1, 2, 3]
     assert parse_seeds("0,2") == [0, 2]
@@ -304,6 +318,7 @@ def held_out_tasks(count: int, seed: int = HELD_OUT_SEED, env_id: str = "PRN"):
         env.close()
 
 
+@pytest.mark.slow
 def test_task_set_hash_is_stable_and_tells_task_sets_apart():
     first = task_set_hash(held_out_tasks(20))
     assert len(first) == 16 and int(first, 16) >= 0
@@ -314,6 +329,7 @@ def test_task_set_hash_is_stable_and_tells_task_sets_apart():
     assert task_set_hash(held_out_tasks(20, env_id="Rooms-3")) != task_set_hash(held_out_tasks(20, env_id="Rooms-2"))
 
 
+@pytest.mark.slow
 def test_task_set_hash_of_plain_python_tasks():
     tasks = [{"goal": np.array([0.5, 1.0], np.float32), "speed": 2.0}]
     assert task_set_hash(tasks) == task_set_hash([{"goal": np.array([0.5, 1.0], np.float32), "speed": 2.0}])
@@ -321,6 +337,7 @@ def test_task_set_hash_of_plain_python_tasks():
     assert task_set_hash(tasks) != task_set_hash([{"goal": np.array([0.5, 1.0], np.float64), "speed": 2.0}])
 
 
+@pytest.mark.slow
 def test_eval_json_carries_the_task_set_hash_and_sub_episode_returns(sequential_sweep, sweep_env, tmp_path):
     directory = run_dir(sequential_sweep["out"], 0)
     output = tmp_path / "eval.json"

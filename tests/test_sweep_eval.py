@@ -36,15 +36,18 @@ GROUP_KEYS = {"env", "env_id", "preset", "seeds", "task_set_hash", "best_mean", 
 
 # ----------------------------------------------------------------------------- steps to convergence
 
+@pytest.mark.slow
 def test_trailing_mean_averages_up_to_three_evaluations():
     assert trailing_mean([3.0, 6.0, 9.0, 12.0]) == [3.0, 4.5, 6.0, 9.0]
 
 
+@pytest.mark.slow
 def test_convergence_of_a_rising_curve():
     # smoothed [0, 3, 6, 10, 12, 12]: lo 0, hi 12, threshold 11.4, first reached at the 5th evaluation
     assert steps_to_convergence(STEPS_100[:6], [0, 6, 12, 12, 12, 12]) == 500
 
 
+@pytest.mark.slow
 def test_convergence_of_a_negative_return_curve():
     # smoothed [-50, -50, -36.67, -23.33, -10, -10, -10]: lo -50, hi -10, threshold -12
     assert steps_to_convergence(STEPS_100, [-50, -50, -10, -10, -10, -10, -10]) == 500
@@ -52,26 +55,31 @@ def test_convergence_of_a_negative_return_curve():
     assert steps_to_convergence(STEPS_100[:6], [-30, -60, -90, -40, -10, -10]) == 600
 
 
+@pytest.mark.slow
 def test_convergence_does_not_change_when_returns_are_shifted_or_scaled():
     returns = [1.0, 4.0, 2.0, 8.0, 9.0, 9.5, 9.0]  # smoothed [1, 2.5, 2.33, 4.67, 6.33, 8.83, 9.17]: threshold 8.76
     assert steps_to_convergence(STEPS_100, returns) == 600
     assert steps_to_convergence(STEPS_100, [3 * r - 500 for r in returns]) == 600
 
 
+@pytest.mark.slow
 def test_two_evaluations_are_enough():
     assert steps_to_convergence([150, 300], [0.0, 10.0]) == 300  # smoothed [0, 5]: threshold 4.75
 
 
+@pytest.mark.slow
 def test_a_curve_that_starts_at_its_final_level_converges_at_once():
     # smoothed [10, 5, 3.33, 0, 3.33, 6.67, 10]: threshold 9.5, met by the first evaluation already
     assert steps_to_convergence(STEPS_100, [10, 0, 0, 0, 10, 10, 10]) == 100
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("returns", [[5.0, 5.0, 5.0, 5.0], [-3.0, -3.0], [10.0, 8.0, 6.0], [7.0], []])
 def test_no_convergence_without_improvement_or_evaluations(returns):
     assert steps_to_convergence(STEPS_100[:len(returns)], returns) is None
 
 
+@pytest.mark.slow
 def test_a_resumed_run_that_logs_steps_again_keeps_the_later_rows(tmp_path):
     rows = [{"step": 100, "eval/return_mean": 1.0, "eval/return_std": 0.5, "eval/sub1_mean": 0.4,
              "eval/sub2_mean": 0.6, "wall_time": 10.0, "train/updates": 3},
@@ -95,6 +103,7 @@ def synthetic_row(seed, best, latest, converged, task_set="aaaa", sub_means=(0.0
             "steps_to_convergence": converged, "final_env_steps": 1000 + seed}
 
 
+@pytest.mark.slow
 def test_groups_average_over_seeds_with_ddof_0():
     rows = [synthetic_row(2, 9.0, 3.0, None, sub_means=(4.0, 5.0)), synthetic_row(0, 0.0, 1.0, 100, sub_means=(
         0.0, 0.0)), synthetic_row(1, 3.0, 2.0, 300, sub_means=(2.0, 1.0))]
@@ -112,6 +121,7 @@ def test_groups_average_over_seeds_with_ddof_0():
     assert skip["kind"] == "group" and "aaaa: PRN/mamba/seed_0" in skip["reason"] and "bbbb" in skip["reason"]
 
 
+@pytest.mark.slow
 def test_a_run_file_is_reused_only_for_the_same_episodes_and_checkpoint_steps():
     record = {key: None for key in ("run_dir", "env_id", "env", "preset", "seed", "task_set_hash",
                                     "num_sub_episodes", "curve", "steps_to_convergence", "convergence",
@@ -160,6 +170,7 @@ def evaluated_sweep(tmp_path_factory, sweep_env):
                 times={seed: path.stat().st_mtime_ns for seed, path in run_files(out).items()})
 
 
+@pytest.mark.slow
 def test_each_run_file_holds_every_episode_of_each_checkpoint(evaluated_sweep):
     config = make_config("mamba", "PRN", parse_overrides(TINY_SETTINGS))
     env = make_env(config, 2, HELD_OUT_SEED)
@@ -188,6 +199,7 @@ def test_each_run_file_holds_every_episode_of_each_checkpoint(evaluated_sweep):
             np.testing.assert_allclose(scored["sub_stds"], sub_returns.std(0))
 
 
+@pytest.mark.slow
 def test_the_curve_and_convergence_come_from_the_metrics(evaluated_sweep):
     for seed, record in evaluated_sweep["runs"].items():
         rows = [json.loads(line) for line in
@@ -203,6 +215,7 @@ def test_the_curve_and_convergence_come_from_the_metrics(evaluated_sweep):
         assert record["steps_to_convergence"] == steps_to_convergence(curve["env_steps"], curve["return_mean"])
 
 
+@pytest.mark.slow
 def test_the_sweep_file_lists_the_runs_and_averages_the_group(evaluated_sweep):
     summary, runs = evaluated_sweep["summary"], evaluated_sweep["runs"]
     assert {"created", "episodes", "held_out_seed", "convergence", "runs", "groups", "skipped"} <= set(summary)
@@ -234,6 +247,7 @@ def test_the_sweep_file_lists_the_runs_and_averages_the_group(evaluated_sweep):
     assert "evaluated" in printed and "steps to convergence" in printed and "PRN" in printed
 
 
+@pytest.mark.slow
 def test_a_second_run_reuses_the_files_and_force_evaluates_again(evaluated_sweep, sweep_env):
     out = evaluated_sweep["out"]
     sweep_file_time = (out / "sweep_eval.json").stat().st_mtime_ns
@@ -261,6 +275,7 @@ def copy_of(evaluated_sweep, tmp_path):
     return out
 
 
+@pytest.mark.slow
 def test_a_group_scored_on_different_task_sets_is_skipped(evaluated_sweep, tmp_path, capsys):
     out = copy_of(evaluated_sweep, tmp_path)
     path = run_dir(out, 1) / "eval_sweep.json"
@@ -278,6 +293,7 @@ def test_a_group_scored_on_different_task_sets_is_skipped(evaluated_sweep, tmp_p
     assert "not comparable" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_runs_are_found_without_a_plan_and_one_with_no_checkpoint_is_skipped(evaluated_sweep, tmp_path, capsys):
     out = copy_of(evaluated_sweep, tmp_path)
     (out / "sweep_plan.json").unlink()
@@ -297,6 +313,7 @@ def test_runs_are_found_without_a_plan_and_one_with_no_checkpoint_is_skipped(eva
     assert "PRN/mamba/seed_2: skipped: no checkpoint" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_one_run_directory_and_fewer_episodes(evaluated_sweep, sweep_env, tmp_path):
     out = copy_of(evaluated_sweep, tmp_path)
     directory = run_dir(out, 0)
@@ -313,6 +330,7 @@ def test_one_run_directory_and_fewer_episodes(evaluated_sweep, sweep_env, tmp_pa
     assert math.isclose(group["best_mean"], record["checkpoints"]["best"]["return_mean"])
 
 
+@pytest.mark.slow
 def test_mamba_rl_eval_writes_each_episodes_sub_returns(evaluated_sweep, sweep_env, tmp_path):
     output = tmp_path / "eval.json"
     result = cli_command(sweep_env, "eval", run_dir(evaluated_sweep["out"], 0), "--episodes", 3, "--output", output)
@@ -324,6 +342,7 @@ def test_mamba_rl_eval_writes_each_episodes_sub_returns(evaluated_sweep, sweep_e
 
 # ----------------------------------------------------------------------------- bad input
 
+@pytest.mark.slow
 def test_a_directory_with_no_runs_exits_2(tmp_path, capsys):
     assert main(["evaluate-sweep", str(tmp_path)]) == 2
     err = capsys.readouterr().err
@@ -331,11 +350,13 @@ def test_a_directory_with_no_runs_exits_2(tmp_path, capsys):
     assert not (tmp_path / "sweep_eval.json").exists()
 
 
+@pytest.mark.slow
 def test_a_missing_directory_exits_2(tmp_path, capsys):
     assert main(["evaluate-sweep", str(tmp_path / "nowhere")]) == 2
     assert "no such directory" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("value", ["bset", "best,best", ","])
 def test_bad_checkpoint_names_are_argparse_errors(tmp_path, capsys, value):
     with pytest.raises(SystemExit) as info:

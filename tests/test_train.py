@@ -118,11 +118,13 @@ def copy_run(base_run, tmp_path) -> Path:
     return target
 
 
+@pytest.mark.slow
 def test_run_writes_config(base_run):
     saved = json.loads((base_run["run_dir"] / "config.json").read_text())
     assert saved == json.loads(json.dumps(base_run["config"].to_dict()))
 
 
+@pytest.mark.slow
 def test_run_counts_steps_and_updates(base_run):
     trainer, config = base_run["trainer"], base_run["config"]
     assert config.steps <= trainer.env_steps < config.steps + config.num_envs
@@ -130,6 +132,7 @@ def test_run_counts_steps_and_updates(base_run):
     assert int(trainer.state.updates) == trainer.updates
 
 
+@pytest.mark.slow
 def test_run_writes_replay_files(base_run):
     files = sorted((base_run["run_dir"] / "replay").glob("*.npz"))
     # 2 envs x 200 steps / 20 steps per meta-episode
@@ -142,6 +145,7 @@ def test_run_writes_replay_files(base_run):
         assert bool(episode["is_last"][-1])
 
 
+@pytest.mark.slow
 def test_run_writes_checkpoints(base_run):
     checkpointer = Checkpointer(base_run["run_dir"] / "checkpoints")
     try:
@@ -151,6 +155,7 @@ def test_run_writes_checkpoints(base_run):
         checkpointer.close()
 
 
+@pytest.mark.slow
 def test_run_writes_metrics_with_eval_lines(base_run):
     records = read_jsonl(base_run["run_dir"] / "metrics.jsonl")
     evals = [r for r in records if "eval/return_mean" in r]
@@ -163,6 +168,7 @@ def test_run_writes_metrics_with_eval_lines(base_run):
     assert all("train/updates" in r for r in train_lines)
 
 
+@pytest.mark.slow
 def test_run_writes_eval_final(base_run):
     final = json.loads((base_run["run_dir"] / "eval_final.json").read_text())
     assert final["env_steps"] == base_run["trainer"].env_steps
@@ -174,6 +180,7 @@ def test_run_writes_eval_final(base_run):
     assert final == {"env_steps": final["env_steps"], "updates": final["updates"], **base_run["summary"]}
 
 
+@pytest.mark.slow
 def test_checkpoint_round_trip_gives_identical_actions(base_run):
     trainer = base_run["trainer"]
     loaded = load_policy(base_run["run_dir"], "latest", seed=0)
@@ -191,6 +198,7 @@ def test_checkpoint_round_trip_gives_identical_actions(base_run):
     restore_onto_agent(base_run, "best")
 
 
+@pytest.mark.slow
 def test_new_run_in_existing_run_dir_raises(base_run):
     before = (base_run["run_dir"] / "config.json").read_text()
     with pytest.raises(FileExistsError, match="already holds a run"):
@@ -198,6 +206,7 @@ def test_new_run_in_existing_run_dir_raises(base_run):
     assert (base_run["run_dir"] / "config.json").read_text() == before
 
 
+@pytest.mark.slow
 def test_resume_continues_steps_replay_and_updates(base_run, tmp_path):
     run_dir = copy_run(base_run, tmp_path)
     old = base_run["trainer"]
@@ -246,6 +255,7 @@ def test_resume_continues_steps_replay_and_updates(base_run, tmp_path):
         checkpointer.close()
 
 
+@pytest.mark.slow
 def test_resume_continues_the_training_task_stream(base_run, tmp_path):
     run_dir = copy_run(base_run, tmp_path)
     _, meta = restore_onto_agent(base_run, "latest", run_dir)
@@ -263,6 +273,7 @@ def test_resume_continues_the_training_task_stream(base_run, tmp_path):
     assert not np.allclose(resumed, first)  # a resumed run does not replay the run's first tasks
 
 
+@pytest.mark.slow
 def test_diverged_update_raises_and_keeps_latest_checkpoint(base_run, tmp_path, monkeypatch):
     run_dir = copy_run(base_run, tmp_path)
     trainer = Trainer(dataclasses.replace(base_run["config"], steps=300), run_dir, resume=True, progress=False)
@@ -323,6 +334,7 @@ def _corrupt(directory: Path) -> int:
     return count
 
 
+@pytest.mark.slow
 def test_corrupt_checkpoint_on_resume_names_the_path(base_run, tmp_path):
     run_dir = copy_run(base_run, tmp_path)
     assert _corrupt(run_dir / "checkpoints" / "latest") > 0
@@ -331,6 +343,7 @@ def test_corrupt_checkpoint_on_resume_names_the_path(base_run, tmp_path):
     assert str(run_dir / "checkpoints" / "latest") in str(info.value)
 
 
+@pytest.mark.slow
 def test_corrupt_checkpoint_on_load_policy_names_the_path(base_run, tmp_path):
     run_dir = copy_run(base_run, tmp_path)
     _corrupt(run_dir / "checkpoints" / "latest")

@@ -17,6 +17,7 @@ TINY = {"deter": 32, "hidden": 16, "stoch": 4, "classes": 4, "units": 16, "encod
         "tensorboard": False, "imag_horizon": 3}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id, expect_discrete", [("PRN-Wind", False), ("EscapeRoom", False), ("Rooms-3", True)])
 def test_tiny_training_run_per_family(tmp_path, env_id, expect_discrete):
     env_kwargs = {"sub_episode_length": 8, "num_sub_episodes": 2}

@@ -232,6 +232,7 @@ def test_free_bits_clip_kl_terms_to_a_constant(model):
     assert loss_scaled == pytest.approx(rest + 0.3 * big + 0.2 * big, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_free_bits_clipped_kl_has_no_gradient(model):
     batch = make_batch(seed=5)
     clipped = loss_grads(model, batch, free_bits=100.0)
@@ -284,6 +285,7 @@ def test_padding_does_not_change_the_loss(model):
         loss_and_metrics(model, batch, key=3, wm_indices=0)[0], rel=1e-6)
 
 
+@pytest.mark.slow
 def test_reward_indices_put_the_prediction_losses_at_the_rewarded_step(model):
     """wm_reward_indices=1: every loss index is the one rewarded step, so the decoder loss is that step's."""
     batch = make_batch(seed=6)._replace(reward=jnp.zeros((B, T)).at[:, 5].set(0.9))
@@ -295,6 +297,7 @@ def test_reward_indices_put_the_prediction_losses_at_the_rewarded_step(model):
     assert abs(float(uniform["wm/decoder"]) - float(per_step[:, 5].mean())) > 1e-3
 
 
+@pytest.mark.slow
 def test_reward_head_on_deter_ignores_the_stochastic_part():
     """reward_head_input='deter': the reward is predicted from what the prior knows, never from the posterior's
     stoch (which, with the reward in the observation, holds the reward itself)."""
