@@ -13,8 +13,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -25,17 +25,10 @@ from mamba_rl.baselines.varibad import VariBAD, VariBADConfig
 from mamba_rl.baselines.rollout import collect
 from mamba_rl.envs.point_robot import PointRobotNavigation
 
+sys.path.insert(0, str(Path(__file__).parent))
+from throughput import cpu_name  # noqa: E402
+
 RESULTS = Path(__file__).parent / "results" / "rl2_throughput.json"
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 def _timed(fn, state, repeats: int) -> tuple[float, list[float], list[float], object]:
@@ -100,7 +93,7 @@ def main() -> None:
                   f"{row['collection_only']['steps_per_s']:,.0f} collection only "
                   f"(compile {row['with_updates']['compile_and_first_call_s']:.1f} s)", flush=True)
             rows.append(row)
-    result = {"env": "PRN", "meta_episode_length": 300, "cpu": _cpu_model(), "cpu_count": os.cpu_count(),
+    result = {"env": "PRN", "meta_episode_length": 300, "cpu": cpu_name(), "cpu_count": os.cpu_count(),
               "jax": jax.__version__, "backend": jax.default_backend(), "load_average_at_start": load_at_start,
               "load_average_at_end": os.getloadavg(),
               "date": time.strftime("%Y-%m-%d %H:%M"), "repeats": args.repeats, "results": rows}

@@ -127,7 +127,7 @@ def compare_with_reference(args) -> dict:
     result = {"description": "seconds per training update, the paper's code (its Dreamer._train) against mamba-rl's "
                              "train_step, alternating in one run", "rounds": args.rounds, "per_round": args.per_round,
               "threads": args.threads, "settle_s": SETTLE_S, "rows": rows,
-              "machine": {"platform": platform.platform(), "processor": _cpu_name(), "jax": jax.__version__,
+              "machine": {"platform": platform.platform(), "processor": cpu_name(), "jax": jax.__version__,
                           "cpu_count": os.cpu_count(), "date": time.strftime("%Y-%m-%d %H:%M")}}
     for path in (out / "vs_reference.json", RESULT_COPY):
         path.write_text(json.dumps(result, indent=2))
@@ -135,7 +135,8 @@ def compare_with_reference(args) -> dict:
     return result
 
 
-def _cpu_name() -> str:
+def cpu_name() -> str:
+    """The CPU model from /proc/cpuinfo (platform.processor() elsewhere)."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):

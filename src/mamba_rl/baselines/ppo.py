@@ -157,6 +157,31 @@ def normalize_rewards(
     return RewardNormalizer(discounted, stats), scaled
 
 
+def window_targets(normalizer: RewardNormalizer, rewards: jax.Array, values: jax.Array, dones: jax.Array,
+                   last_value: jax.Array, config: PPOConfig) -> tuple[RewardNormalizer, jax.Array, jax.Array]:
+    """A collected window's PPO targets: the rewards [T, N] normalised (if configured), then GAE:
+    ``(normalizer, advantages [T, N], returns [T, N])``."""
+    if config.normalize_rewards:
+        normalizer, rewards = normalize_rewards(normalizer, rewards, dones, config.gamma, config.reward_clip)
+    advantages, returns = generalized_advantages(rewards, values, dones, last_value, config.gamma, config.gae_lambda)
+    return normalizer, advantages, returns
+
+
+def window_metrics(episodes: Any, returns: jax.Array, values: jax.Array,
+                   normalizer: RewardNormalizer) -> dict[str, jax.Array]:
+    """Per-iteration diagnostics: the mean return of the meta-episodes that ended (``episodes``: a
+    ``rollout.EpisodeStats``), the value function's explained variance, the reward normaliser's scale."""
+    return {"episode_return": episodes.return_sum / jnp.maximum(episodes.count, 1.0), "episodes": episodes.count,
+            "explained_variance": 1.0 - jnp.var(returns - values) / (jnp.var(returns) + 1e-8),
+            "reward_scale": jnp.sqrt(normalizer.stats.var + 1e-8)}
+
+
+def check_minibatches(num_tasks: int, config: PPOConfig) -> None:
+    """ValueError unless the tasks split evenly into minibatches (a minibatch holds whole meta-episodes)."""
+    if num_tasks % config.num_minibatches:
+        raise ValueError(f"num_tasks={num_tasks} must be a multiple of num_minibatches={config.num_minibatches}")
+
+
 # ----------------------------------------------------------------------------------------------
 # Update
 # ----------------------------------------------------------------------------------------------

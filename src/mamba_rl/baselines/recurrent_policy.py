@@ -69,15 +69,22 @@ def env_action(action: jax.Array, discrete: bool) -> jax.Array:
     return action if discrete else jnp.clip(action, -1.0, 1.0)
 
 
-def gru_cell(hidden: jax.Array, input_gates: jax.Array, recurrent_kernel: jax.Array, recurrent_bias: jax.Array):
-    """One GRU step from the input's precomputed gate projections [B, 3H]: the next hidden state [B, H]."""
+def _gru_step_with_gates(hidden: jax.Array, input_gates: jax.Array, recurrent_kernel: jax.Array,
+                         recurrent_bias: jax.Array):
+    """One GRU step from the input's precomputed gate projections [B, 3H]: (next hidden [B, H], the gates it
+    used: reset, update, candidate, h_new, each [B, H])."""
     recurrent_gates = hidden @ recurrent_kernel + recurrent_bias  # [B, 3H]
     x_reset, x_update, x_new = jnp.split(input_gates, 3, axis=-1)
     h_reset, h_update, h_new = jnp.split(recurrent_gates, 3, axis=-1)
     reset = jax.nn.sigmoid(x_reset + h_reset)
     update = jax.nn.sigmoid(x_update + h_update)
     candidate = jnp.tanh(x_new + reset * h_new)
-    return (1.0 - update) * candidate + update * hidden
+    return (1.0 - update) * candidate + update * hidden, (reset, update, candidate, h_new)
+
+
+def gru_cell(hidden: jax.Array, input_gates: jax.Array, recurrent_kernel: jax.Array, recurrent_bias: jax.Array):
+    """One GRU step from the input's precomputed gate projections [B, 3H]: the next hidden state [B, H]."""
+    return _gru_step_with_gates(hidden, input_gates, recurrent_kernel, recurrent_bias)[0]
 
 
 def _gru_scan(initial_hidden, input_gates, task_start, recurrent_kernel, recurrent_bias):
@@ -86,14 +93,8 @@ def _gru_scan(initial_hidden, input_gates, task_start, recurrent_kernel, recurre
     def step(hidden, step_inputs):
         gates, starts = step_inputs
         hidden = jnp.where(starts[:, None], 0.0, hidden)  # [B, H]
-        recurrent_gates = hidden @ recurrent_kernel + recurrent_bias  # [B, 3H]
-        x_reset, x_update, x_new = jnp.split(gates, 3, axis=-1)
-        h_reset, h_update, h_new = jnp.split(recurrent_gates, 3, axis=-1)
-        reset = jax.nn.sigmoid(x_reset + h_reset)
-        update = jax.nn.sigmoid(x_update + h_update)
-        candidate = jnp.tanh(x_new + reset * h_new)
-        hidden = (1.0 - update) * candidate + update * hidden
-        return hidden, (hidden, reset, update, candidate, h_new)
+        hidden, used = _gru_step_with_gates(hidden, gates, recurrent_kernel, recurrent_bias)
+        return hidden, (hidden, *used)
 
     _, (hiddens, *gates) = jax.lax.scan(step, initial_hidden, (input_gates, task_start))
     return hiddens, tuple(gates)

@@ -42,11 +42,12 @@ from mamba_rl.baselines.ppo import (
     PPOBatch,
     PPOConfig,
     RewardNormalizer,
-    generalized_advantages,
+    check_minibatches,
     init_reward_normalizer,
     make_optimizer,
-    normalize_rewards,
     ppo_update,
+    window_metrics,
+    window_targets,
 )
 from mamba_rl.baselines.recurrent_policy import RecurrentActorCritic, env_action
 from mamba_rl.baselines.rollout import PolicyObservation, RolloutState, collect, start_rollout
@@ -93,9 +94,7 @@ class RL2:
         self.env, self.config = env, config
         self.meta_fn = MetaEpisodeFn(env, reward_in_obs=True, time_in_obs=config.time_in_obs)
         self.rollout_steps = config.rollout_steps or self.meta_fn.meta_episode_length
-        if config.num_tasks % config.ppo.num_minibatches:
-            raise ValueError(f"num_tasks={config.num_tasks} must be a multiple of "
-                             f"num_minibatches={config.ppo.num_minibatches}")
+        check_minibatches(config.num_tasks, config.ppo)
         self.input_dim = self.meta_fn.obs_dim_aug + env.action_dim + 1
         self.graphdef = nnx.graphdef(nnx.eval_shape(lambda: self._module(nnx.Rngs(0))))
         self.optimizer = make_optimizer(config.ppo)
@@ -162,19 +161,13 @@ class RL2:
         initial_hidden = state.rollout.carry  # [N, H]: before the window's first step
         rollout, trajectory, last_value, episodes = collect(self.meta_fn, self.policy_step, state.params,
                                                             state.rollout, self.rollout_steps)
-        normalizer, rewards = state.reward_normalizer, trajectory.rewards  # [T, N]
-        if ppo.normalize_rewards:
-            normalizer, rewards = normalize_rewards(normalizer, rewards, trajectory.dones, ppo.gamma, ppo.reward_clip)
-        advantages, returns = generalized_advantages(rewards, trajectory.values, trajectory.dones, last_value,
-                                                     ppo.gamma, ppo.gae_lambda)
+        normalizer, advantages, returns = window_targets(state.reward_normalizer, trajectory.rewards, trajectory.values,
+                                                         trajectory.dones, last_value, ppo)  # [T, N]
         batch = PPOBatch(trajectory.observations, initial_hidden, trajectory.actions, trajectory.log_probs,
                          trajectory.values, advantages, returns)
         params, opt_state, metrics = ppo_update(state.params, state.opt_state, self.optimizer,
                                                 self.evaluate_actions, batch, update_key, ppo)
-        explained = 1.0 - jnp.var(returns - trajectory.values) / (jnp.var(returns) + 1e-8)
-        metrics = {**metrics, "episode_return": episodes.return_sum / jnp.maximum(episodes.count, 1.0),
-                   "episodes": episodes.count, "explained_variance": explained,
-                   "reward_scale": jnp.sqrt(normalizer.stats.var + 1e-8)}
+        metrics = {**metrics, **window_metrics(episodes, returns, trajectory.values, normalizer)}
         next_state = RL2State(params, opt_state, rollout, normalizer, key, state.iteration + 1)
         return next_state, metrics
 

@@ -45,11 +45,12 @@ from mamba_rl.baselines.ppo import (
     PPOBatch,
     PPOConfig,
     RewardNormalizer,
-    generalized_advantages,
+    check_minibatches,
     init_reward_normalizer,
     make_optimizer,
-    normalize_rewards,
     ppo_update,
+    window_metrics,
+    window_targets,
 )
 from mamba_rl.baselines.recurrent_policy import Categorical, Gaussian, MLPHead, env_action
 from mamba_rl.baselines.rollout import PolicyObservation, RolloutState, collect, start_rollout
@@ -115,9 +116,7 @@ class VariBAD:
         self.env, self.config = env, config
         self.meta_fn = MetaEpisodeFn(env, reward_in_obs=True, time_in_obs=False)
         self.rollout_steps = self.meta_fn.meta_episode_length  # one whole meta-episode per task per window
-        if config.num_tasks % config.ppo.num_minibatches:
-            raise ValueError(f"num_tasks={config.num_tasks} must be a multiple of "
-                             f"num_minibatches={config.ppo.num_minibatches}")
+        check_minibatches(config.num_tasks, config.ppo)
         if config.num_tasks > config.belief.buffer_size:
             raise ValueError(f"buffer_size={config.belief.buffer_size} must hold one iteration's "
                              f"{config.num_tasks} meta-episodes")
@@ -237,11 +236,8 @@ class VariBAD:
                                                             state.rollout, self.rollout_steps)
         buffer = add_meta_episodes(state.buffer, self.transitions_of(trajectory.rewards,
                                                                      trajectory.next_observations))
-        normalizer, rewards = state.reward_normalizer, trajectory.rewards
-        if ppo.normalize_rewards:
-            normalizer, rewards = normalize_rewards(normalizer, rewards, trajectory.dones, ppo.gamma, ppo.reward_clip)
-        advantages, returns = generalized_advantages(rewards, trajectory.values, trajectory.dones, last_value,
-                                                     ppo.gamma, ppo.gae_lambda)
+        normalizer, advantages, returns = window_targets(state.reward_normalizer, trajectory.rewards, trajectory.values,
+                                                         trajectory.dones, last_value, ppo)
         mean, logvar = self._window_beliefs(state.params["belief"], initial_hidden, trajectory.observations)
         batch = PPOBatch((trajectory.observations, mean, logvar), jnp.zeros((self.config.num_tasks, 1)),
                          trajectory.actions, trajectory.log_probs, trajectory.values, advantages, returns)
@@ -250,10 +246,7 @@ class VariBAD:
                                                         ppo)
         belief_params, belief_opt, vae_metrics = self._belief_updates(state.params["belief"], state.belief_opt,
                                                                       buffer, vae_key)
-        metrics = {**metrics, **vae_metrics, "episode_return": episodes.return_sum / jnp.maximum(episodes.count, 1.0),
-                   "episodes": episodes.count,
-                   "explained_variance": 1.0 - jnp.var(returns - trajectory.values) / (jnp.var(returns) + 1e-8),
-                   "reward_scale": jnp.sqrt(normalizer.stats.var + 1e-8)}
+        metrics = {**metrics, **vae_metrics, **window_metrics(episodes, returns, trajectory.values, normalizer)}
         params = {"policy": policy_params, "belief": belief_params}
         return VariBADState(params, policy_opt, belief_opt, rollout, normalizer, buffer, key,
                             state.iteration + 1), metrics

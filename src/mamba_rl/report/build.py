@@ -141,30 +141,35 @@ def picture_blocks(sweep: Sweep, images: Path, pictures: bool) -> list[Block]:
                             "`mamba-rl envs --show ID` draws it), then the best seed of each method "
                             f"(`{checkpoint}` checkpoint) on the first task of the held-out set (as `mamba-rl eval "
                             "RUN --show` draws it); sub-episode 1 in red, 2 in green, 3 in blue."))
+    from mamba_rl.viz.rooms_belief import rooms_env  # JAX: only when pictures are drawn
+
+    beliefs: list[Block] = []
     for env in sweep.envs:
         path, why = figures.meta_episode_picture(sweep.env_id(env), images / f"meta_episode_{_file_name(env)}.png")
         blocks.append(Image(path, f"{env} scripted meta-episode", f"{env}: scripted reference policy") if path
                       else Paragraph(f"{env}: no picture ({why})."))
+        is_rooms = rooms_env(sweep.env_id(env)) is not None
         for preset in sweep.presets:
             group = sweep.group(env, preset)
             if group is None:
                 continue
-            path, caption = figures.policy_picture(
-                sweep, group, images / f"policy_{_file_name(env)}_{_file_name(preset)}.png", checkpoint)
+            name = f"{_file_name(env)}_{_file_name(preset)}.png"
+            (path, caption), belief = figures.trained_pictures(
+                sweep, group, checkpoint, images / f"policy_{name}", images / f"belief_{name}" if is_rooms else None)
             blocks.append(Image(path, f"{env} {preset} meta-episode", caption) if path
                           else Paragraph(f"{env}, {preset}: no trained-policy picture ({caption})."))
-    return blocks + belief_blocks(sweep, images)
+            if belief is not None:
+                path, caption = belief
+                beliefs.append(Image(path, f"{env} {preset} belief", caption) if path
+                               else Paragraph(f"{env}, {preset}: no belief picture ({caption})."))
+    return blocks + belief_blocks(checkpoint, beliefs)
 
 
-def belief_blocks(sweep: Sweep, images: Path) -> list[Block]:
-    """For each Rooms env: what each method's world model believes about the goals (the paper's Figure 2)."""
-    from mamba_rl.viz.rooms_belief import rooms_env
-
-    rooms = [env for env in sweep.envs if rooms_env(sweep.env_id(env)) is not None]
-    if not rooms:
+def belief_blocks(checkpoint: str, beliefs: list[Block]) -> list[Block]:
+    """The Rooms envs' belief pictures under their heading (the paper's Figure 2); nothing without Rooms."""
+    if not beliefs:
         return []
-    checkpoint = sweep.main_checkpoint
-    blocks: list[Block] = [
+    return [
         Heading("What the world model believes (Rooms)"),
         Paragraph(f"As the paper's Figure 2, for the best seed of each method (`{checkpoint}` checkpoint) on one "
                   "held-out task (task seed 0): at the marked steps of one meta-episode, the reward the world model "
@@ -172,17 +177,8 @@ def belief_blocks(sweep: Sweep, images: Path) -> list[Block]:
                   "agent's cell (green: a goal expected, red: the step penalty; gold squares: the true goals; blue: "
                   "the path so far in this sub-episode). Below: the prediction at the agent's own cell against the "
                   "reward it received."),
+        *beliefs,
     ]
-    for env in rooms:
-        for preset in sweep.presets:
-            group = sweep.group(env, preset)
-            if group is None:
-                continue
-            path, caption = figures.belief_picture(sweep, group, images / f"belief_{_file_name(env)}_"
-                                                   f"{_file_name(preset)}.png", checkpoint)
-            blocks.append(Image(path, f"{env} {preset} belief", caption) if path
-                          else Paragraph(f"{env}, {preset}: no belief picture ({caption})."))
-    return blocks
 
 
 def shown_paper_notes(sweep: Sweep) -> list[str]:

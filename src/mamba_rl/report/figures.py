@@ -148,7 +148,7 @@ def meta_episode_picture(env_id: str, path: Path, seed: int = 0) -> tuple[Path |
 
         return plot_meta_episode(scripted_meta_episode(env_id, seed=seed), path), ""
     except Exception as error:  # a missing simulator extra, an env without a scripted policy: say so, go on
-        return None, f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"
+        return None, _reason(error)
 
 
 def best_run_dir(sweep: Sweep, group: Group, checkpoint: str) -> tuple[Path, int] | None:
@@ -160,42 +160,56 @@ def best_run_dir(sweep: Sweep, group: Group, checkpoint: str) -> tuple[Path, int
     return sweep.root / run.record["run_dir"], run.seed
 
 
-def policy_picture(sweep: Sweep, group: Group, path: Path, checkpoint: str) -> tuple[Path | None, str]:
-    """One meta-episode of the group's best seed at ``checkpoint`` on the first held-out task, drawn as
-    `mamba-rl eval --show` draws it; (path, caption) or (None, why there is none)."""
+def _reason(error: Exception) -> str:
+    """An exception as a one-line reason for a picture that is not drawn."""
+    return f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"
+
+
+Drawn = tuple[Path | None, str]  # (the picture, its caption) or (None, why there is none)
+
+
+def trained_pictures(sweep: Sweep, group: Group, checkpoint: str, picture_path: Path,
+                     belief_path: Path | None = None, task_seed: int = 0) -> tuple[Drawn, Drawn | None]:
+    """The group's best seed at ``checkpoint``, loaded once: one meta-episode on the first held-out task, drawn as
+    `mamba-rl eval --show` draws it, and, given ``belief_path`` (a Rooms env), its belief picture
+    (`viz.rooms_belief`, on held-out task ``task_seed``); the second entry is None without ``belief_path``."""
+    def both(why: str) -> tuple[Drawn, Drawn | None]:
+        return (None, why), (None if belief_path is None else (None, why))
+
     best = best_run_dir(sweep, group, checkpoint)
     if best is None:
-        return None, f"no run with a {checkpoint} checkpoint result"
+        return both(f"no run with a {checkpoint} checkpoint result")
     run_dir, seed = best
+    label = f"{group.env}, {group.preset} seed {seed} ({checkpoint} checkpoint)"
     try:
         from mamba_rl.evaluate import load_policy
-        from mamba_rl.viz.policy_pictures import draw_policy_meta_episode
-
-        drawn = draw_policy_meta_episode(load_policy(run_dir, checkpoint), path.parent, name=path.stem, gif=False)
-        subs = ", ".join(f"{value:.1f}" for value in drawn["sub_episode_returns"])
-        return drawn["picture"], (f"{group.env}, {group.preset} seed {seed} ({checkpoint} checkpoint): return "
-                                  f"{drawn['return']:.1f} (sub-episodes {subs})")
-    except Exception as error:  # a run without a loadable policy, a missing simulator extra
-        return None, f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"
-
-
-def belief_picture(sweep: Sweep, group: Group, path: Path, checkpoint: str,
-                   task_seed: int = 0) -> tuple[Path | None, str]:
-    """The Rooms belief picture (`viz.rooms_belief`) of the group's best seed at ``checkpoint``; (path, caption) or
-    (None, why there is none)."""
-    best = best_run_dir(sweep, group, checkpoint)
-    if best is None:
-        return None, f"no run with a {checkpoint} checkpoint result"
-    run_dir, seed = best
-    try:
-        from mamba_rl.evaluate import load_policy
-        from mamba_rl.viz.rooms_belief import draw_policy_belief
 
         policy = load_policy(run_dir, checkpoint)
-        title = f"{group.env}, {group.preset} seed {seed} ({checkpoint} checkpoint), task seed {task_seed}"
+    except Exception as error:  # a run without a loadable policy
+        return both(_reason(error))
+    return (_meta_episode_picture(policy, picture_path, label),
+            None if belief_path is None else _belief_picture(policy, belief_path, label, task_seed))
+
+
+def _meta_episode_picture(policy, path: Path, label: str) -> Drawn:
+    try:
+        from mamba_rl.viz.policy_pictures import draw_policy_meta_episode
+
+        drawn = draw_policy_meta_episode(policy, path.parent, name=path.stem, gif=False)
+    except Exception as error:  # a missing simulator extra
+        return None, _reason(error)
+    subs = ", ".join(f"{value:.1f}" for value in drawn["sub_episode_returns"])
+    return drawn["picture"], f"{label}: return {drawn['return']:.1f} (sub-episodes {subs})"
+
+
+def _belief_picture(policy, path: Path, label: str, task_seed: int) -> Drawn:
+    try:
+        from mamba_rl.viz.rooms_belief import draw_policy_belief
+
+        title = f"{label}, task seed {task_seed}"
         return draw_policy_belief(policy, path, task_seed, title), title
-    except Exception as error:  # a run without a world model (a model-free baseline), an unreadable checkpoint
-        return None, f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"
+    except Exception as error:  # a policy without a world model (a model-free baseline)
+        return None, _reason(error)
 
 
 def _save(figure: Figure, path: Path) -> Path:
