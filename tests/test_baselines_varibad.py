@@ -1,5 +1,5 @@
-"""VariBAD: the ELBO's terms on a tiny example, the buffer, the stopped gradient into the encoder, training end to
-end."""
+"""VariBAD: the ELBO's terms on a tiny example, VariBAD-Local's decode window, the buffer, the stopped gradient into
+the encoder, training end to end."""
 
 import dataclasses
 import math
@@ -17,6 +17,7 @@ from mamba_rl.baselines.belief import (
     BeliefModel,
     Transitions,
     add_meta_episodes,
+    decode_pairs,
     elbo_loss,
     gaussian_kl,
     init_buffer,
@@ -25,7 +26,7 @@ from mamba_rl.baselines.belief import (
 from mamba_rl.baselines.rollout import first_observation
 from mamba_rl.envs.point_robot import PointRobotNavigation
 
-TINY = BeliefConfig(latent_dim=2, hidden_dim=4, action_embedding=3, state_embedding=3, reward_embedding=2,
+TINY = BeliefConfig(latent_dim=2, hidden_dim=4, action_embedding=3, encoder_state_embedding=3, reward_embedding=2,
                     decoder_units=(5,), decoder_state_embedding=3, kl_weight=0.5, subsample_elbos=None,
                     subsample_decodes=None)
 
@@ -92,6 +93,69 @@ def test_elbo_subsampling_scales_like_the_full_sum():
     np.testing.assert_allclose(float(sampled["kl"]) / 2000, float(full["kl"]) / 4, rtol=0.1)
     np.testing.assert_allclose(float(sampled["reconstruction"]) / (2000 * 1000), float(full["reconstruction"]) / 12,
                                rtol=0.1)
+
+
+def _pair_set(beliefs, targets, inside) -> set[tuple[int, int]]:
+    """The (belief, transition) pairs of meta-episode 0 that count."""
+    beliefs, targets, inside = (np.asarray(x)[0] for x in (beliefs, targets, inside))
+    return {(int(b), int(j)) for b, row, keep in zip(beliefs, targets, inside) for j, k in zip(row, keep) if k}
+
+
+def _window_set(horizon: int, before: int, after: int) -> set[tuple[int, int]]:
+    """Belief b (after b transitions) with transitions b - before .. b + after - 1 that exist."""
+    return {(b, j) for b in range(horizon + 1) for j in range(b - before, b + after) if 0 <= j < horizon}
+
+
+def test_decode_window_pairs_are_centred_on_the_belief_and_cut_at_the_meta_episode_edges():
+    horizon, key = 30, jax.random.PRNGKey(0)
+    pairs = jax.jit(decode_pairs, static_argnums=(1, 2, 3))
+    local = dataclasses.replace(TINY, decode_window=10)
+    beliefs, targets, inside = pairs(key, 2, horizon, local)
+    assert targets.shape == (2, horizon + 1, 10)
+    assert _pair_set(beliefs, targets, inside) == _window_set(horizon, 5, 5)  # 5 seen, 5 from the belief's step on
+    assert int(inside[0, 0].sum()) == 5 and int(inside[0, 15].sum()) == 10 and int(inside[0, horizon].sum()) == 5
+    assert _pair_set(*pairs(key, 2, horizon, TINY)) == _window_set(horizon, horizon, horizon)  # global
+    assert _pair_set(*pairs(key, 1, horizon, dataclasses.replace(local, decode_window=1))) == {
+        (b, b) for b in range(horizon)}  # one step ahead
+    # subsampled: 40 beliefs x 3 targets drawn inside each belief's window; a budget >= the window takes it whole
+    sampled = dataclasses.replace(local, subsample_elbos=40, subsample_decodes=3)
+    beliefs, targets, inside = pairs(key, 2, horizon, sampled)
+    assert targets.shape == (2, 40, 3) and _pair_set(beliefs, targets, inside) <= _window_set(horizon, 5, 5)
+    assert np.all(np.abs(np.asarray(targets) - np.asarray(beliefs)[..., None] + 0.5) <= 4.5)  # b - 5 .. b + 4
+    beliefs, targets, inside = pairs(key, 2, horizon, dataclasses.replace(sampled, subsample_decodes=50))
+    assert targets.shape == (2, 40, 10)
+    assert _pair_set(beliefs, targets, inside) == {p for p in _window_set(horizon, 5, 5)
+                                                   if p[0] in set(np.asarray(beliefs)[0].tolist())}
+
+
+@pytest.mark.slow
+def test_elbo_with_a_decode_window_sums_exactly_the_pairs_inside_it():
+    """The reconstruction term against a hand-built index set: window 10 (5 back, 5 ahead) vs the global one."""
+    horizon, windows = 14, (10, 0)
+    decodable = np.ones((1, horizon), bool)
+    decodable[0, [3, 9]] = False
+
+    @jax.jit
+    def reconstructions_and_all_errors():
+        model = BeliefModel(state_dim=2, action_dim=1, config=TINY, rngs=nnx.Rngs(1))
+        model.encoder.logvar.kernel[...] = jnp.zeros_like(model.encoder.logvar.kernel[...])
+        model.encoder.logvar.bias[...] = jnp.full((2,), -20.0)  # the latent sample is the mean
+        keys = jax.random.split(jax.random.PRNGKey(2), 3)
+        transitions = Transitions(jax.random.normal(keys[0], (1, horizon, 1)),
+                                  jax.random.normal(keys[1], (1, horizon, 2)), jax.random.normal(keys[2], (1, horizon)),
+                                  jnp.asarray(decodable))
+        reconstructions = [elbo_loss(model, transitions, jax.random.PRNGKey(3),
+                                     dataclasses.replace(TINY, decode_window=w))[1]["reconstruction"] for w in windows]
+        mean, _ = model.encoder.meta_episode_beliefs(transitions)  # [1, H + 1, L]
+        predicted = model.decoder(jnp.broadcast_to(mean[0, :, None], (horizon + 1, horizon, 2)),
+                                  jnp.broadcast_to(transitions.next_states[0][None], (horizon + 1, horizon, 2)))
+        return reconstructions, jnp.square(predicted - transitions.rewards[0][None])  # [H + 1, H]: belief b, target j
+
+    reconstructions, errors = jax.device_get(reconstructions_and_all_errors())
+    for window, reconstruction in zip(windows, reconstructions):
+        pairs = _window_set(horizon, 5, 5) if window else _window_set(horizon, horizon, horizon)
+        expected = sum(errors[b, j] for b, j in pairs if decodable[0, j])
+        np.testing.assert_allclose(reconstruction, expected, rtol=1e-4)
 
 
 def test_elbo_training_fits_a_batch():

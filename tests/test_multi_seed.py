@@ -153,13 +153,13 @@ def test_cli_seeds_trains_each_seed_into_its_own_directory(tmp_path, monkeypatch
 
 @pytest.mark.slow
 def test_cli_seeds_bad_input(tmp_path, capsys):
-    with pytest.raises(SystemExit, match="not both"):
-        main(["train", "--seeds", "0,1", "--seed", "2", "--logdir", str(tmp_path)])
+    assert main(["train", "--seeds", "0,1", "--seed", "2", "--logdir", str(tmp_path)]) == 2
+    assert "not both" in capsys.readouterr().err
     with pytest.raises(SystemExit) as info:
         main(["train", "--seeds", "0,zero", "--logdir", str(tmp_path)])
     assert info.value.code == 2 and "comma-separated integer seeds" in capsys.readouterr().err
-    with pytest.raises(SystemExit, match="seed_0 holds no run"):
-        main(["train", "--seeds", "0,1", "--resume", "--logdir", str(tmp_path)])
+    assert main(["train", "--seeds", "0,1", "--resume", "--logdir", str(tmp_path)]) == 2
+    assert "seed_0 holds no run" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -5,14 +5,19 @@ Parsing (and `--help`) imports no JAX: each command imports what it needs when i
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import re
+import shlex
+import signal
 import sys
 import textwrap
+import threading
 from pathlib import Path
 
 from mamba_rl import sweep, sweep_eval
-from mamba_rl.config import PRESETS, ConfigError, describe_fields, load_config_file, make_config, parse_overrides
+from mamba_rl.config import (MAPPING_FIELDS, PRESETS, ConfigError, describe_fields, load_config_file, make_config,
+                             parse_overrides)
 from mamba_rl.report import command as report_command
 
 DEFAULT_PICTURES_DIR = "runs/pictures"  # where `envs --show` writes unless told (runs/ is where runs go)
@@ -31,19 +36,24 @@ EPILOG_TRAIN = """examples:
 
 def _train(args: argparse.Namespace) -> int:
     from mamba_rl.multi_seed import seed_run_dirs, train_seeds
-    from mamba_rl.train import TrainingDiverged, train
+    from mamba_rl.train import TrainingDiverged, check_run_dir, train
 
     if args.help_config:
         config = _requested_config(args)
         print(f"config fields with the values of --env {config.env_id} --preset {config.preset}"
               f"{' and the given --config / --set' if args.config or args.set else ''}:")
         print(describe_fields(config))
+        if config.agent != "dreamer":
+            from mamba_rl.baselines.run import describe_baseline
+
+            print(f"\n{config.agent} hyperparameters (set as baseline.NAME=VALUE; of the fields above it reads only "
+                  f"the run ones: env, seed, steps, evaluation, checkpoints, logging):")
+            print(describe_baseline(config))
         return 0
     if args.logdir is None:
-        raise SystemExit("mamba-rl train: --logdir DIR is required (where the run is written)")
+        raise ValueError("--logdir DIR is required (where the run is written)")
     if args.seeds is not None and args.seed is not None:
-        raise SystemExit("mamba-rl train: give --seed N (one run in LOGDIR) or --seeds A,B,... (LOGDIR/seed_N), "
-                         "not both")
+        raise ValueError("give --seed N (one run in LOGDIR) or --seeds A,B,... (LOGDIR/seed_N), not both")
     if args.wandb:
         from mamba_rl.logger import WANDB_INSTALL_HINT, wandb_available
 
@@ -52,15 +62,10 @@ def _train(args: argparse.Namespace) -> int:
             return 2
     overrides = _overrides(args)
     run_dirs = [Path(args.logdir)] if args.seeds is None else seed_run_dirs(args.logdir, args.seeds)
-    if args.resume:
-        for run_dir in run_dirs:
-            if not (run_dir / "config.json").exists():
-                raise SystemExit(f"mamba-rl train --resume: {run_dir} holds no run to resume (no config.json)")
-        if set(overrides) - {"steps"} or args.env or args.preset or args.config:
-            raise SystemExit("mamba-rl train --resume keeps the run's saved config; only --steps may change")
-        config = None if args.steps is None else args.steps  # the saved config, with an optional new budget
-    else:
-        config = _requested_config(args)
+    for run_dir in run_dirs:
+        check_run_dir(run_dir)
+    # resumed: the saved config, with an optional new budget
+    config = _resumed_budget(args, overrides, run_dirs) if args.resume else _requested_config(args)
     progress = "lines" if args.no_progress else True
     try:
         if args.seeds is None:
@@ -87,8 +92,9 @@ def _overrides(args: argparse.Namespace) -> dict:
     --wandb."""
     overrides = load_config_file(args.config) if args.config else {}
     for key, value in parse_overrides(args.set or []).items():
-        if key == "env_kwargs":
-            overrides["env_kwargs"] = {**overrides.get("env_kwargs", {}), **value}
+        if key in MAPPING_FIELDS:  # env_kwargs / baseline: --set on top of the --config file's, key by key
+            base = overrides.get(key, {})
+            overrides[key] = {**base, **value} if isinstance(base, dict) else base  # not a mapping: make_config says
         else:
             overrides[key] = value
     for name in ("steps", "seed", "wandb"):
@@ -108,6 +114,53 @@ def _requested_config(args: argparse.Namespace):
     return make_config(preset, env_id, overrides)
 
 
+def _resumed_budget(args: argparse.Namespace, overrides: dict, run_dirs: list[Path]) -> int | None:
+    """--resume: each config value the command line gives (--env, --preset, --config, --set, --seed, --wandb) must
+    equal the one each run was saved with (a flag left out keeps it), so the run's own command line is accepted;
+    only the step budget may change. Returns the new budget (None: keep the saved one)."""
+    import dataclasses
+
+    from mamba_rl.config import FIELDS, unknown_field_message, validate
+    from mamba_rl.envs.registry import canonical_id
+    from mamba_rl.evaluate import read_run_config
+
+    given = dict(overrides)
+    env_id, preset = args.env or given.pop("env_id", None), args.preset or given.pop("preset", None)
+    for name in ("env_id", "preset") + (("seed",) if args.seeds is not None else ()):  # --seeds: each run's own
+        given.pop(name, None)
+    steps = given.pop("steps", None)
+    if preset is not None and (not isinstance(preset, str) or preset not in PRESETS):
+        raise ConfigError(f"unknown preset {preset!r}; choose one of: {', '.join(PRESETS)}")
+    for key in given:
+        if key not in FIELDS:
+            raise ConfigError(unknown_field_message(str(key)))
+    for run_dir in run_dirs:
+        if not (run_dir / "config.json").is_file():
+            raise FileNotFoundError(f"--resume: {run_dir} holds no run to resume (no config.json); leave out "
+                                    f"--resume to start a new run there")
+        saved = read_run_config(run_dir)
+        merged = {key: {**getattr(saved, key), **value} if key in MAPPING_FIELDS and isinstance(value, dict) else
+                  value for key, value in given.items()}
+        validate(dataclasses.replace(saved, **merged, **({} if steps is None else {"steps": steps})))
+        differ = []
+        if env_id is not None and canonical_id(str(env_id)) != canonical_id(saved.env_id):
+            differ.append(f"env_id: saved {saved.env_id!r}, given {env_id!r}")
+        if preset is not None and preset != saved.preset:
+            differ.append(f"preset: saved {saved.preset!r}, given {preset!r}")
+        for key, value in given.items():
+            if key in MAPPING_FIELDS:
+                old = getattr(saved, key)
+                differ += [f"{key}.{name}: saved {repr(old[name]) if name in old else '(not set)'}, given {item!r}"
+                           for name, item in value.items() if name not in old or old[name] != item]
+            elif value != getattr(saved, key):
+                differ.append(f"{key}: saved {getattr(saved, key)!r}, given {value!r}")
+        if differ:
+            raise ConfigError(f"--resume: {run_dir} keeps the config it was saved with (only --steps may change) and "
+                              f"these flags differ from it; drop or correct them:\n" +
+                              "\n".join(f"  {line}" for line in differ))
+    return steps
+
+
 def _eval(args: argparse.Namespace) -> int:
     from mamba_rl.evaluate import HELD_OUT_SEED, evaluate_policy, load_policy
 
@@ -115,6 +168,13 @@ def _eval(args: argparse.Namespace) -> int:
 
     if args.out is not None and not args.show:
         raise ValueError("--out applies to --show only")
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be at least 1 (held-out tasks, one meta-episode each), got {args.episodes}")
+    out = Path(args.output) if args.output else Path(args.run_dir) / f"eval_{args.checkpoint}.json"
+    if args.output and not out.parent.is_dir():  # checked before the evaluation, not after it
+        raise FileNotFoundError(f"--output {out}: no directory {out.parent}; create it or choose another path")
+    if out.is_dir():
+        raise IsADirectoryError(f"--output {out} is a directory; give a file path (e.g. {out / 'eval.json'})")
     seed = HELD_OUT_SEED if args.seed is None else args.seed
     policy = load_policy(args.run_dir, args.checkpoint)
     columns = (TextColumn(f"evaluating {args.episodes} held-out tasks"), BarColumn(), TimeElapsedColumn(),
@@ -125,7 +185,6 @@ def _eval(args: argparse.Namespace) -> int:
                                  on_progress=lambda done, total: progress.update(task, completed=done, total=total))
     summary = result.summary()
     _print_summary(summary, f"{args.run_dir} [{args.checkpoint}] on {args.episodes} held-out tasks")
-    out = Path(args.output) if args.output else Path(args.run_dir) / f"eval_{args.checkpoint}.json"
     out.write_text(json.dumps({"checkpoint": args.checkpoint, "seed": args.seed, **summary,
                                "returns": result.returns.tolist(),  # [n]
                                "sub_returns": result.sub_returns.tolist()}, indent=2))  # [n][K]
@@ -289,8 +348,9 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mamba-rl", description="Model-based meta-RL: MAMBA and baselines.")
+    parser = _Parser(prog="mamba-rl", description="Model-based meta-RL: MAMBA and baselines.")
     sub = parser.add_subparsers(dest="command", required=True)
+    parser.commands = sub.choices  # name -> the command's parser
 
     t = sub.add_parser("train", help="train an agent on a meta-RL environment", epilog=EPILOG_TRAIN,
                        formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -305,7 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a JSON or YAML file of config fields (a run's config.json too); --set applies on top, "
                         "--env / --preset replace its env_id / preset")
     t.add_argument("--steps", type=_int, default=None, help="real environment steps (default 100000)")
-    t.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
+    t.add_argument("--seed", type=_seed, default=None, help="random seed (default 0)")
     t.add_argument("--seeds", type=_seed_list, default=None, metavar="A,B,...",
                    help="train these seeds side by side in one process (one batched update), each an ordinary "
                         "run in LOGDIR/seed_N; with --resume, continues them")
@@ -315,7 +375,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "passes a constructor argument to the environment")
     t.add_argument("--resume", action="store_true",
                    help="continue the run in --logdir from its latest checkpoint and replay (its saved config "
-                        "is kept; --steps may extend it)")
+                        "is kept: the flags it was started with are accepted, a differing one is refused; --steps "
+                        "may extend it)")
     t.add_argument("--no-progress", action="store_true",
                    help="one-line summaries instead of the progress bar (the default when stdout is not a terminal)")
     t.add_argument("--wandb", default=None, metavar="PROJECT",
@@ -331,7 +392,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("run_dir", help="a run directory written by `mamba-rl train`")
     e.add_argument("--checkpoint", choices=("best", "latest"), default="best", help="which checkpoint (best)")
     e.add_argument("--episodes", type=_int, default=1000, help="held-out tasks, one meta-episode each (1000)")
-    e.add_argument("--seed", type=int, default=None,
+    e.add_argument("--seed", type=_seed, default=None,
                    help="seed of the held-out task set (default: the fixed set used during training)")
     e.add_argument("--output", default=None, help="JSON file to write (default RUN_DIR/eval_CHECKPOINT.json)")
     e.add_argument("--show", action="store_true",
@@ -360,7 +421,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="PNG to write with --show (default DIR/ID_meta_episode.png, '/' replaced by '_')")
     v.add_argument("--out", metavar="DIR", default=None,
                    help=f"directory for --show's PNG (default {DEFAULT_PICTURES_DIR})")
-    v.add_argument("--seed", type=int, default=None, help="seed of the held-out task with --show (default 0)")
+    v.add_argument("--seed", type=_seed, default=None, help="seed of the held-out task with --show (default 0)")
     v.set_defaults(func=_envs)
 
     b = sub.add_parser("bench", help="throughput benchmark (update time, collection speed, act latency)",
@@ -391,11 +452,42 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line (what was wrong, and where the options are listed), exit 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (`{self.prog} --help` lists the options)\n")
+
+    def parse_args(self, args=None, namespace=None):
+        """As argparse's, but an unknown option is reported by the command it was given to."""
+        parsed, extra = self.parse_known_args(args, namespace)
+        if extra:
+            command = getattr(self, "commands", {}).get(getattr(parsed, "command", None), self)
+            command.error(f"unrecognized arguments: {' '.join(extra)}")
+        return parsed
+
+
 def _int(text: str) -> int:
     try:
-        return int(float(text)) if "e" in text.lower() else int(text)
-    except ValueError:
+        number = float(text) if "e" in text.lower() else int(text)  # 1e5 too, but not 1.5e0
+        if number != int(number):
+            raise ValueError(text)
+        return int(number)
+    except (ValueError, OverflowError):
         raise argparse.ArgumentTypeError(f"expected an integer (e.g. 100000 or 1e5), got {text!r}") from None
+
+
+MAX_SEED = 2**32 - 1  # JAX keys take 32 bits of a seed
+
+
+def _seed(text: str) -> int:
+    try:
+        seed = int(text)
+    except ValueError:
+        seed = -1
+    if not 0 <= seed <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"expected a seed, an integer in 0 .. {MAX_SEED}, got {text!r}")
+    return seed
 
 
 def _seed_list(text: str) -> list[int]:
@@ -404,15 +496,22 @@ def _seed_list(text: str) -> list[int]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected comma-separated integer seeds (e.g. 0,1,2,3), got {text!r}") \
             from None
-    if not seeds or len(set(seeds)) != len(seeds):
-        raise argparse.ArgumentTypeError(f"expected distinct seeds (e.g. 0,1,2,3), got {text!r}")
+    if not seeds or len(set(seeds)) != len(seeds) or not all(0 <= seed <= MAX_SEED for seed in seeds):
+        raise argparse.ArgumentTypeError(f"expected distinct seeds in 0 .. {MAX_SEED} (e.g. 0,1,2,3), got {text!r}")
     return seeds
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command: 0 when done, 2 for bad input (one line on stderr), 130 when interrupted (SIGINT / SIGTERM;
+    training saves `latest` first and prints the command that resumes it)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
     try:
-        return args.func(args)
+        with _sigterm_interrupts():
+            return args.func(args)
+    except KeyboardInterrupt as interrupt:
+        print(_interrupted(interrupt, args, argv), file=sys.stderr)
+        return 130
     except Exception as error:
         if not isinstance(error, _user_errors()):
             raise
@@ -420,11 +519,48 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+@contextlib.contextmanager
+def _sigterm_interrupts():
+    """SIGTERM interrupts a command as Ctrl-C does (a training loop takes both itself and stops at a safe point)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _interrupted(interrupt: KeyboardInterrupt, args: argparse.Namespace, argv: list[str]) -> str:
+    """The line an interrupted command ends with; for training, the step reached and the command that resumes."""
+    if args.command not in ("train", "sweep"):
+        return "interrupted"
+    again = argv + (["--resume"] if args.command == "train" and "--resume" not in argv else [])
+    command = shlex.join(["mamba-rl", *again])
+    if hasattr(interrupt, "env_steps"):  # train.TrainingInterrupted: `latest` was saved at that step
+        return f"interrupted at step {interrupt.env_steps}; resume with: {command}"
+    if args.command == "sweep":
+        return f"interrupted; the same command continues the sweep: {command}"
+    logdir = Path(args.logdir or ".")
+    run_dirs = [logdir] if args.seeds is None else [logdir / f"seed_{seed}" for seed in args.seeds]
+    if args.logdir and all((run_dir / "checkpoints" / "latest").is_dir() for run_dir in run_dirs):
+        return f"interrupted before 'latest' was saved (the run keeps its last checkpoint); resume with: {command}"
+    if args.logdir and any((run_dir / "config.json").exists() for run_dir in run_dirs):
+        return f"interrupted before the first checkpoint, nothing to resume: delete {logdir} to start it again"
+    return "interrupted before training started; nothing was written"
+
+
 def _user_errors() -> tuple[type[BaseException], ...]:
     """The errors that say what the user should change (printed without a traceback). The library's own kinds are
     looked up only in modules already imported: one that was never imported raised none (and `plot` needs no
     JAX)."""
-    errors: list[type[BaseException]] = [ConfigError, FileNotFoundError, FileExistsError, ValueError, TypeError]
+    errors: list[type[BaseException]] = [ConfigError, FileNotFoundError, FileExistsError, IsADirectoryError,
+                                         NotADirectoryError, ValueError, TypeError]
     for module_name, name in (("mamba_rl.checkpoint", "CheckpointError"),
                               ("mamba_rl.envs.registry", "UserEnvironmentError")):
         module = sys.modules.get(module_name)

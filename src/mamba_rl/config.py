@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +30,13 @@ class Config:
     env_id: str = _f("PRN", "environment id (see `mamba-rl envs`)")
     env_kwargs: dict = _f({}, "keyword arguments for the environment constructor (set as env_kwargs.NAME=VALUE)")
     preset: str = _f("mamba", "preset the config was built from (informational)")
+    agent: str = _f("dreamer", "the agent that trains: 'dreamer' (MAMBA and the Dreamer presets) or a model-free "
+                    "baseline ('rl2', 'varibad', 'hyperx': their presets set it); a baseline reads only the run "
+                    "fields (env, seed, steps, evaluation, checkpoints, logging) and `baseline`",
+                    choices=("dreamer", "rl2", "varibad", "hyperx"))
+    baseline: dict = _f({}, "a model-free baseline's own hyperparameters by name, over its defaults and its "
+                        "per-environment ones (set as baseline.NAME=VALUE, e.g. baseline.lr=3e-4, "
+                        "baseline.num_tasks=64; README, Model-free baselines)")
     seed: int = _f(0, "seed of every random number in the run")
     steps: int = _f(100_000, "real environment steps to train for")
     num_envs: int = _f(10, "parallel environments used for collection")
@@ -130,6 +138,7 @@ class Config:
 
 
 FIELDS = {f.name: f for f in dataclasses.fields(Config)}
+MAPPING_FIELDS = ("env_kwargs", "baseline")  # set key by key: `--set env_kwargs.NAME=VALUE`, `baseline.NAME=VALUE`
 
 
 class ConfigError(ValueError):
@@ -185,6 +194,13 @@ PRESETS: dict[str, dict[str, Any]] = {
                        bins=63, batch_size=8, wm_indices=32, imag_starts=32, num_envs=4, prefill_episodes=8,
                        train_ratio=0.3, steps=20_000, eval_every=4_000, eval_tasks=50, checkpoint_every=4_000,
                        log_every=1_000),
+    # The model-free baselines (src/mamba_rl/baselines): the original hyperparameters in `baseline` defaults and
+    # their per-environment values (baselines/run.py); their own step budgets (the paper's 10-100M frames are an
+    # hour or less here), evaluations every 500k and checkpoints every 1M steps.
+    **{name: dict(agent=agent, baseline=baseline, steps=20_000_000, eval_every=500_000, checkpoint_every=1_000_000,
+                  log_every=50_000)
+       for name, agent, baseline in (("rl2", "rl2", {}), ("varibad", "varibad", {}),
+                                     ("varibad-local", "varibad", {"decode_window": 10}), ("hyperx", "hyperx", {}))},
 }
 
 # Per-preset, per-family settings applied after the preset (before the user's overrides): the tiny preset's short
@@ -225,8 +241,8 @@ def parse_value(name: str, text: str) -> Any:
                 return int(number)
         if kind is float:
             return float(text)
-    except ValueError:
-        raise ConfigError(f"{name}: expected a {kind.__name__}, got {text!r}") from None
+    except (ValueError, OverflowError):  # OverflowError: int(float('inf'))
+        raise ConfigError(f"{name}: expected a{'n' if kind is int else ''} {kind.__name__}, got {text!r}") from None
     return text
 
 
@@ -245,11 +261,19 @@ def parse_overrides(pairs: list[str]) -> dict[str, Any]:
             raise ConfigError(f"override {pair!r} is not of the form key=value")
         key, value = pair.split("=", 1)
         key = key.strip()
-        if key.startswith("env_kwargs."):
-            out.setdefault("env_kwargs", {})[key.split(".", 1)[1]] = _parse_json_like(value)
+        prefix, _, name = key.partition(".")
+        if name and prefix in MAPPING_FIELDS:
+            out.setdefault(prefix, {})[name] = _parse_json_like(value)
             continue
         if key not in FIELDS:
             raise ConfigError(unknown_field_message(key))
+        if key in MAPPING_FIELDS:  # a whole mapping: a JSON object, merged like its entries
+            mapping = _parse_json_like(value)
+            if not isinstance(mapping, dict):
+                raise ConfigError(f"{key}={value!r}: set its entries one by one as {key}.NAME=VALUE (or give a JSON "
+                                  f"object)")
+            out[key] = {**out.get(key, {}), **mapping}
+            continue
         out[key] = parse_value(key, value)
     return out
 
@@ -263,21 +287,24 @@ def unknown_field_message(key: str) -> str:
 
 
 def make_config(preset: str = "mamba", env_id: str = "PRN", overrides: dict[str, Any] | None = None) -> Config:
-    if preset not in PRESETS:
+    if not isinstance(preset, str) or preset not in PRESETS:
         raise ConfigError(f"unknown preset {preset!r}; choose one of: {', '.join(PRESETS)}")
+    if not isinstance(env_id, str) or not env_id.strip():
+        raise ConfigError(f"env_id must be an environment id (see `mamba-rl envs`), got {env_id!r}")
     values: dict[str, Any] = {"env_id": env_id, "preset": preset}
     values.update(ENV_DEFAULTS.get(canonical_env_key(env_id), {}))
     values.update(PRESETS[preset])
     values.update(PRESET_ENV_DEFAULTS.get(preset, {}).get(canonical_env_key(env_id), {}))
     overrides = dict(overrides or {})
-    if "env_kwargs" in overrides and not isinstance(overrides["env_kwargs"], dict):
-        raise ConfigError(f"env_kwargs must be a mapping of constructor keyword arguments, got "
-                          f"{overrides['env_kwargs']!r}")
-    if "env_kwargs" in overrides:
-        values["env_kwargs"] = {**values.get("env_kwargs", {}), **overrides.pop("env_kwargs")}
+    for name in MAPPING_FIELDS:  # merged into the preset's mapping, key by key
+        if name in overrides and not isinstance(overrides[name], dict):
+            raise ConfigError(f"{name} must be a mapping of names to values (set as {name}.NAME=VALUE), got "
+                              f"{overrides[name]!r}")
+        if name in overrides:
+            values[name] = {**values.get(name, {}), **overrides.pop(name)}
     for key in overrides:
         if key not in FIELDS:
-            raise ConfigError(unknown_field_message(key))
+            raise ConfigError(unknown_field_message(str(key)))
     values.update(overrides)
     config = Config(**values)
     validate(config)
@@ -292,6 +319,8 @@ def validate(config: Config) -> None:
         if choices and value not in choices:
             raise ConfigError(f"{name}={value!r} is not allowed; choose one of: {', '.join(choices)}")
         default = f.default
+        if isinstance(default, str) and not isinstance(value, str):
+            raise ConfigError(f"{name} must be text, got {value!r}")
         if isinstance(default, bool) and not isinstance(value, bool):
             raise ConfigError(f"{name} must be true or false, got {value!r}")
         if isinstance(default, int) and not isinstance(default, bool):
@@ -300,6 +329,10 @@ def validate(config: Config) -> None:
         if isinstance(default, float):
             if not isinstance(value, (int, float)) or isinstance(value, bool):
                 raise ConfigError(f"{name} must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ConfigError(f"{name} must be a finite number, got {value!r}")
+    if not 0 <= config.seed < 2**32:
+        raise ConfigError(f"seed must be in 0 .. {2**32 - 1} (32 bits), got {config.seed}")
     positive = ["steps", "num_envs", "deter", "hidden", "stoch", "classes", "encoder_layers", "encoder_units",
                 "cnn_depth", "units", "head_layers", "bins", "batch_size", "chunk_length", "imag_horizon",
                 "horizon_bucket", "eval_every", "eval_tasks", "checkpoint_every", "log_every", "scan_unroll", "replay_capacity"]
@@ -328,15 +361,23 @@ def validate(config: Config) -> None:
     if config.reconstruction_window < 0 or (config.reconstruction_window and config.reconstruction_window % 2 == 0):
         raise ConfigError(f"reconstruction_window must be 0 (off) or an odd number (3 in the reference), got "
                           f"{config.reconstruction_window}")
-    if not isinstance(config.env_kwargs, dict):
-        raise ConfigError("env_kwargs must be a mapping of constructor keyword arguments")
+    if not isinstance(config.env_kwargs, dict) or not all(isinstance(k, str) and k for k in config.env_kwargs):
+        raise ConfigError(f"env_kwargs must be a mapping of constructor argument names to values (set as "
+                          f"env_kwargs.NAME=VALUE), got {config.env_kwargs!r}")
+    if not isinstance(config.baseline, dict):
+        raise ConfigError("baseline must be a mapping of a baseline's hyperparameters (baseline.NAME=VALUE)")
+    if config.baseline and config.agent == "dreamer":
+        raise ConfigError(f"baseline.* sets a model-free baseline's hyperparameters, but agent=dreamer (preset "
+                          f"{config.preset!r}); use --preset rl2, varibad, varibad-local or hyperx")
 
 
 def config_from_dict(values: dict) -> Config:
     """Rebuild a saved config (run_dir/config.json); unknown keys are an error (a newer or foreign run)."""
+    if not isinstance(values, dict):
+        raise ConfigError(f"a config is a mapping of config fields, got {type(values).__name__}")
     for key in values:
         if key not in FIELDS:
-            raise ConfigError(unknown_field_message(key))
+            raise ConfigError(unknown_field_message(str(key)))
     config = Config(**values)
     validate(config)
     return config

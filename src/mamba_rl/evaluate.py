@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mamba_rl.checkpoint import Checkpointer, CheckpointError
-from mamba_rl.config import Config, config_from_dict
+from mamba_rl.config import Config, ConfigError, config_from_dict
 from mamba_rl.dreamer.agent import DreamerAgent, PolicyCarry, TrainState
 from mamba_rl.envs.observations import IMAGE_KEY, VECTOR_KEY, Observation, vector_part
 from mamba_rl.envs.registry import make_vector
@@ -154,6 +154,11 @@ def evaluate_policy(policy: Policy, episodes: int = 1000, seed: int = HELD_OUT_S
     """Mean behaviour over `episodes` held-out tasks drawn from `seed` (the same seed, the same tasks); the result
     carries the tasks' `task_set_hash`, so that two evaluations can be checked to have scored the same tasks.
     on_progress(steps_done, steps_total) follows the env steps (`episodes / batch` rounds of at most H steps)."""
+    if hasattr(policy, "held_out_evaluation"):  # a model-free baseline: all tasks in one jitted rollout
+        result = policy.held_out_evaluation(episodes, seed)
+        if on_progress is not None:
+            on_progress(1, 1)
+        return result
     config = policy.config
     num_envs = min(batch, episodes)
     env = make_env(config, num_envs, seed)
@@ -184,7 +189,11 @@ def read_run_config(run_dir: str | Path) -> Config:
     if not path.is_file():
         raise FileNotFoundError(f"{run_dir} is not a mamba-rl run directory (no config.json); pass the --logdir "
                                 f"of a `mamba-rl train` run")
-    return config_from_dict(json.loads(path.read_text()))
+    try:
+        return config_from_dict(json.loads(path.read_text()))
+    except (ValueError, TypeError) as error:  # not JSON (json.JSONDecodeError), or not a config (ConfigError)
+        raise ConfigError(f"{path} is damaged or not a mamba-rl config ({error}); restore it, or start the run "
+                          f"anew in another --logdir") from None
 
 
 def build_agent(config: Config) -> DreamerAgent:
@@ -204,6 +213,10 @@ def load_checkpoint(run_dir: str | Path, checkpoint: str = "best", seed: int = 0
     if checkpoint not in ("best", "latest"):
         raise ValueError(f"checkpoint must be 'best' or 'latest', got {checkpoint!r}")
     config = read_run_config(run_dir)
+    if config.agent != "dreamer":
+        from mamba_rl.baselines.run import load_baseline_checkpoint
+
+        return load_baseline_checkpoint(config, run_dir, checkpoint)
     agent = build_agent(config)
     checkpointer = Checkpointer(Path(run_dir) / "checkpoints")
     try:

@@ -22,7 +22,8 @@ import numpy as np
 
 from mamba_rl.config import Config
 from mamba_rl.dreamer.agent import TrainState
-from mamba_rl.train import Trainer, _Display, compile_ahead
+from mamba_rl.evaluate import read_run_config
+from mamba_rl.train import StopSignals, Trainer, _Display, _StopRequested, compile_ahead, train
 
 def seed_run_dirs(logdir: str | Path, seeds: list[int]) -> list[Path]:
     """The run directory of each seed: LOGDIR/seed_N."""
@@ -59,8 +60,9 @@ class MultiSeedTrainer:
         # The seeds' agents differ only in the initial parameters (already in each trainer's state): one agent,
         # so that each jitted function (the evaluations' `act` too) compiles once.
         self.agent = self.trainers[0].agent
+        self._stop = StopSignals()  # one for all seeds: a signal stops them together, each saving `latest`
         for trainer in self.trainers:
-            trainer.agent = self.agent
+            trainer.agent, trainer._stop = self.agent, self._stop
         self.state: TrainState = stack_seeds([t.state for t in self.trainers])  # every leaf [S, ...]
         self._compiled: set = set()
 
@@ -93,20 +95,28 @@ class MultiSeedTrainer:
         for trainer in self.trainers:
             trainer.start_collection()
         display = _Display(self, self.progress)
-        with display:
-            while live := [i for i, t in enumerate(self.trainers) if not t.finished]:
-                self._collect(live)
-                self._train_owed(display)
-                for i in live:
-                    trainer = self.trainers[i]
-                    if trainer.state_needed():
-                        trainer.state = _row(self.state, i)
-                    trainer.periodic_jobs(display)
-            display.status("final evaluation")
-            summaries = []
-            for i, trainer in enumerate(self.trainers):
-                trainer.state = _row(self.state, i)
-                summaries.append(trainer.finish())
+        with self._stop, display:
+            try:
+                while live := [i for i, t in enumerate(self.trainers) if not t.finished]:
+                    self._collect(live)
+                    self._stop.check()
+                    self._train_owed(display)
+                    for i in live:
+                        trainer = self.trainers[i]
+                        if trainer.state_needed():
+                            trainer.state = _row(self.state, i)
+                        trainer.periodic_jobs(display)
+                display.status("final evaluation")
+                summaries = []
+                for i, trainer in enumerate(self.trainers):
+                    trainer.state = _row(self.state, i)
+                    summaries.append(trainer.finish())
+            except _StopRequested:
+                display.status("saving")
+                for i, trainer in enumerate(self.trainers):
+                    trainer.state = _row(self.state, i)
+                    trainer.save("latest")
+                raise self._stop.interrupted(self.env_steps) from None
         return summaries
 
     def _collect(self, live: list[int]) -> None:
@@ -151,6 +161,7 @@ class MultiSeedTrainer:
             for i in group:
                 trainers[i].record_update({k: v[i] for k, v in metrics.items()})
             display.refresh()
+            self._stop.check()
 
     def close(self) -> None:
         for trainer in self.trainers:
@@ -178,6 +189,10 @@ def train_seeds(config: Config | int | None, seeds: list[int], logdir: str | Pat
         configs = [config] * len(seeds)
     else:
         configs = [dataclasses.replace(config, seed=seed) for seed in seeds]
+    run_dirs = seed_run_dirs(logdir, seeds)
+    agent = read_run_config(run_dirs[0]).agent if resume else config.agent
+    if agent != "dreamer":  # a model-free baseline's iterations are batched over tasks already: one seed at a time
+        return [train(c, run_dir, resume=resume, progress=progress) for c, run_dir in zip(configs, run_dirs)]
     trainer = MultiSeedTrainer(configs, seed_run_dirs(logdir, seeds), resume=resume, progress=progress)
     try:
         return trainer.train()

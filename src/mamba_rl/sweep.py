@@ -75,6 +75,8 @@ EPILOG = """examples:
   mamba-rl sweep --env PRN --seeds 4 --steps 1e5 --out sweeps/b --backend seeds         # seeds batched
   mamba-rl sweep --env PRN --seeds 8 --steps 1e5 --out sweeps/c --backend pool --workers 4
   mamba-rl sweep --env PRN --seeds 8 --steps 1e5 --out /shared/d --backend ray --ray auto --ray-gpus 0.5
+  mamba-rl sweep --env PRN --preset mamba rl2 varibad --seeds 4 --steps 1e6 --steps rl2=2e7 --steps varibad=2e7 \
+      --out sweeps/table                                                                  # budgets per preset
 run the same command again to continue an interrupted sweep: finished runs are skipped, stopped ones resumed
 """
 
@@ -142,10 +144,11 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def plan_sweep(env_ids: list[str], presets: list[str], seeds: list[int], steps: int, out: str | Path,
+def plan_sweep(env_ids: list[str], presets: list[str], seeds: list[int], steps: int | list, out: str | Path,
                overrides: dict[str, Any] | None = None) -> list[PlannedRun]:
     """Every (env, preset, seed) run with its status read from its directory; raises ConfigError / ValueError
-    (an unknown env id) for bad input before anything is written."""
+    (an unknown env id) for bad input before anything is written. steps: every run's budget, or the --steps
+    values ((preset or None, N) pairs, `preset_budgets`)."""
     from mamba_rl.evaluate import make_env
 
     overrides = dict(overrides or {})
@@ -156,6 +159,7 @@ def plan_sweep(env_ids: list[str], presets: list[str], seeds: list[int], steps: 
         repeated = sorted({v for v in values if values.count(v) > 1})
         if repeated:
             raise ConfigError(f"{name} {', '.join(repeated)} is given more than once")
+    budgets = preset_budgets(steps, presets)
     out = Path(out).absolute()  # workers of the pool and Ray backends may start elsewhere
     runs, env_dirs = [], {}
     for env_id in env_ids:
@@ -165,11 +169,11 @@ def plan_sweep(env_ids: list[str], presets: list[str], seeds: list[int], steps: 
                               f"{env_dir!r}); give it once")
         env_dirs[env_dir] = env_id
         for preset in presets:
-            base = make_config(preset, env_id, {**overrides, "steps": steps, "seed": 0})
+            base = make_config(preset, env_id, {**overrides, "steps": budgets[preset], "seed": 0})
             make_env(base, 1, 0).close()  # an unknown env id or a bad env_kwargs fails here, naming it
             for seed in seeds:
                 run = PlannedRun(env_id, preset, seed, out / env_dir / preset / f"seed_{seed}",
-                                 dataclasses.replace(base, seed=seed), target_steps=steps)
+                                 dataclasses.replace(base, seed=seed), target_steps=budgets[preset])
                 read_status(run)
                 runs.append(run)
     return runs
@@ -248,11 +252,17 @@ class Timing:
     sequence_length: int
     num_sub_episodes: int
     meta_episode_length: int
+    iteration_steps: int = 0  # a model-free baseline's env steps per iteration (update_s is then an iteration's)
+    eval_s: float = 0.0  # a baseline's held-out evaluation
 
 
 def measure_timing(config: Config) -> Timing:
     import jax
 
+    if config.agent != "dreamer":
+        from mamba_rl.baselines.run import measure_iteration
+
+        return Timing(**measure_iteration(config), step_call_s=0.0, sequence_length=0)
     from mamba_rl.bench import measure_collection, update_timer
     from mamba_rl.evaluate import make_env
 
@@ -278,6 +288,10 @@ def estimate_run_s(run: PlannedRun, timing: Timing) -> float:
     from mamba_rl.train import updates_due
 
     c, start, end = run.config, run.env_steps, run.target_steps
+    evaluations = end // c.eval_every - start // c.eval_every + 1
+    if timing.iteration_steps:  # a baseline: whole iterations, one compile, its evaluations
+        iterations = math.ceil(end / timing.iteration_steps) - start // timing.iteration_steps
+        return timing.compile_s + iterations * timing.update_s + evaluations * timing.eval_s
     updates = updates_due(c, end, timing.num_sub_episodes) - updates_due(c, start, timing.num_sub_episodes)
     if run.status == "new":
         updates += c.pretrain_updates
@@ -285,7 +299,6 @@ def estimate_run_s(run: PlannedRun, timing: Timing) -> float:
     if c.sampling == "chunks":
         update_s *= min(1.0, c.chunk_length / timing.sequence_length)
     collection_s = (end - start) / c.num_envs * timing.step_call_s
-    evaluations = end // c.eval_every - start // c.eval_every + 1
     evaluation_s = evaluations * math.ceil(c.eval_tasks / EVAL_BATCH) * timing.meta_episode_length * timing.step_call_s
     return timing.compile_s + updates * update_s + collection_s + evaluation_s
 
@@ -375,7 +388,7 @@ def plan_record(runs: list[PlannedRun], args: argparse.Namespace, overrides: dic
         measured.append({"env": env_id, "preset": preset, **values})
     return {"created": _now(), "out": str(Path(args.out).absolute()), "backend": args.backend,
             "workers": args.workers if args.backend == "pool" else None, "envs": args.env, "presets": args.preset, "seeds": args.seeds,
-            "steps": args.steps, "overrides": overrides,
+            "steps": preset_budgets(args.steps, args.preset), "overrides": overrides,
             "estimate": {"total_s": total_estimate(runs), "includes": ESTIMATE_INCLUDES,
                          "machine": platform.platform(), "measured": measured},
             "runs": [run.row() for run in runs]}
@@ -582,6 +595,32 @@ def positive_int(text: str) -> int:
     return value
 
 
+def steps_budget(text: str) -> tuple[str | None, int]:
+    """'1e6' -> (None, 1000000): every preset's budget; 'rl2=2e7' -> ('rl2', 20000000): one preset's."""
+    preset, _, number = text.rpartition("=")
+    return preset.strip() or None, positive_int(number.strip())
+
+
+def preset_budgets(values: list[tuple[str | None, int]] | int, presets: list[str]) -> dict[str, int]:
+    """Each preset's env steps from the --steps values (an int: every preset's); ConfigError for a preset without
+    a budget, a PRESET=N naming a preset not swept, or one given twice."""
+    if isinstance(values, int):
+        values = [(None, values)]
+    given: dict[str | None, int] = {}
+    for preset, steps in values:
+        if preset in given:
+            raise ConfigError(f"--steps {'' if preset is None else preset + '='}... is given more than once")
+        if preset is not None and preset not in presets:
+            raise ConfigError(f"--steps {preset}={steps}: {preset} is not one of the swept presets "
+                              f"({', '.join(presets)})")
+        given[preset] = steps
+    missing = [preset for preset in presets if preset not in given and None not in given]
+    if missing:
+        raise ConfigError(f"no step budget for {', '.join(missing)}: give --steps N (every preset) or "
+                          f"--steps {missing[0]}=N")
+    return {preset: given.get(preset, given.get(None)) for preset in presets}
+
+
 def _non_negative_float(text: str) -> float:
     try:
         value = float(text)
@@ -606,7 +645,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help=f"one or more of: {', '.join(PRESETS)} (default mamba)")
     p.add_argument("--seeds", type=parse_seeds, required=True, metavar="N|A,B,...",
                    help="N: seeds 0..N-1; A,B,...: those seeds (one seed S alone: 'S,')")
-    p.add_argument("--steps", type=positive_int, required=True, help="real env steps of every run")
+    p.add_argument("--steps", type=steps_budget, action="append", required=True, metavar="N|PRESET=N",
+                   help="real env steps of every run; PRESET=N (repeatable) gives one preset its own budget, e.g. "
+                        "--steps 1e6 --steps rl2=2e7")
     p.add_argument("--out", required=True, metavar="DIR", help="the sweep's directory")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a config field for every run, repeatable (see `mamba-rl train --help-config`)")

@@ -22,7 +22,9 @@ import dataclasses
 import json
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from collections import defaultdict, deque
 from pathlib import Path
@@ -66,6 +68,67 @@ def replay_memory_note(env, capacity_steps: int) -> str | None:
 
 class TrainingDiverged(RuntimeError):
     """A loss became NaN or infinite; the last good checkpoint is left untouched."""
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """SIGINT (Ctrl-C) or SIGTERM stopped training at a safe point; `latest` was saved there first."""
+
+    def __init__(self, env_steps: int, signal_name: str):
+        super().__init__(f"{signal_name} at env step {env_steps}; 'latest' saved there")
+        self.env_steps, self.signal_name = env_steps, signal_name
+
+
+class _StopRequested(Exception):
+    """Raised at a safe point of the loop once a stop signal came (the loop saves `latest`, then stops)."""
+
+
+class StopSignals:
+    """While training: SIGINT and SIGTERM are noted instead of raised, and the loop stops at its next safe point
+    (after an env step, an update, or an evaluation step) with `latest` saved whole; a second signal quits at once
+    (KeyboardInterrupt), except during a checkpoint save, which always finishes. Outside the `with` block, or off
+    the main thread (which alone receives signals), nothing is installed and `check` never fires."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self.saving = False  # a checkpoint save is under way: a second signal waits for it
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread() and not self._previous:
+            self._previous = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for number, handler in self._previous.items():
+            signal.signal(number, handler)
+        self._previous = {}
+
+    def _handle(self, signum: int, frame) -> None:
+        if self.signum is None:
+            self.signum = signum
+            os.write(2, f"\n{signal.Signals(signum).name}: stopping at the next safe point and saving 'latest' "
+                        f"(send it again to quit without saving)\n".encode())
+        elif not self.saving:
+            raise KeyboardInterrupt
+
+    def check(self, *_: Any) -> None:
+        """Raise _StopRequested if a signal came (also usable as an `on_progress` callback)."""
+        if self.signum is not None:
+            raise _StopRequested
+
+    def interrupted(self, env_steps: int) -> TrainingInterrupted:
+        return TrainingInterrupted(env_steps, signal.Signals(self.signum).name)
+
+
+def check_run_dir(run_dir: str | Path) -> None:
+    """A run directory must be a directory, or not exist yet under directories (a file in the way is named)."""
+    for path in (Path(run_dir), *Path(run_dir).parents):
+        if path.exists():
+            if not path.is_dir():
+                inside = "" if path == Path(run_dir) else f" (it would go inside {path})"
+                raise FileExistsError(f"--logdir {run_dir}: {path} is a file, not a directory{inside}; choose "
+                                      f"another --logdir")
+            return
 
 
 def wm_horizon(config: Config, env_steps: int, full_length: int) -> int:
@@ -154,13 +217,17 @@ class Trainer:
         the random prefill is refused (ConfigError)."""
         self.run_dir = Path(run_dir)
         self.progress = progress
+        self._stop = StopSignals()  # installed while `train` runs
+        check_run_dir(self.run_dir)
         if resume:
             saved = read_run_config(self.run_dir)
             config = _resumed_config(saved, config)
-            (self.run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
+            check_resumable(self.run_dir, saved, config)
+            if config != saved:
+                (self.run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
         elif (self.run_dir / "config.json").exists():
-            raise FileExistsError(f"{self.run_dir} already holds a run; pass --resume to continue it or choose "
-                                  f"another --logdir")
+            raise FileExistsError(f"{self.run_dir} already holds a run: add --resume to continue it (the same "
+                                  f"command line is accepted) or choose another --logdir")
         self.config = config
         self.env = make_env(config, config.num_envs, config.seed)
         self.full_length = self.env.meta_episode_length + 1  # H actions, H + 1 observations
@@ -201,10 +268,6 @@ class Trainer:
 
     # ----- resume -----
     def _resume(self) -> None:
-        if not self.checkpointer.exists("latest"):
-            raise CheckpointError(f"cannot resume {self.run_dir}: no 'latest' checkpoint in "
-                                  f"{self.run_dir / 'checkpoints'} (the run stopped before its first checkpoint;"
-                                  f" start it anew in another --logdir)")
         self.state, meta = self.checkpointer.restore("latest", self.agent.init_state())
         self.replay = MetaEpisodeReplay.load(self.run_dir / "replay", self.config.replay_capacity)
         # Episodes finished after the checkpoint are in the replay too; count their steps.
@@ -251,12 +314,16 @@ class Trainer:
                 "config": self.config.to_dict()}
 
     def save(self, name: str) -> None:
-        self.checkpointer.save(name, self.env_steps, self.state, self._metadata())
+        self._stop.saving = True  # a stop signal now waits for the save to finish
+        try:
+            self.checkpointer.save(name, self.env_steps, self.state, self._metadata())
+        finally:
+            self._stop.saving = False
         release_freed_memory()  # what the evaluation and the checkpoint writer freed, before the next update
 
     def evaluate(self, episodes: int | None = None, seed: int = HELD_OUT_SEED) -> EvalResult:
         policy = Policy(self.agent, self.state, seed=self.config.seed)
-        return evaluate_policy(policy, episodes or self.config.eval_tasks, seed)
+        return evaluate_policy(policy, episodes or self.config.eval_tasks, seed, on_progress=self._stop.check)
 
     def _evaluate_and_checkpoint(self) -> dict[str, float]:
         if self._last_summary is not None and self._last_summary[0] == self.env_steps:
@@ -275,22 +342,30 @@ class Trainer:
 
     # ----- the loop, in pieces that `MultiSeedTrainer` drives for several seeds at once -----
     def train(self) -> dict[str, Any]:
-        """Train until config.steps real env steps; returns the final evaluation summary."""
+        """Train until config.steps real env steps; returns the final evaluation summary. SIGINT / SIGTERM stop
+        it at the next safe point with `latest` saved (TrainingInterrupted)."""
         self.start_collection()
         display = _Display(self, self.progress)
-        with display:
-            while not self.finished:
-                self.collect(self.policy_actions())
-                while self.updates_owed() > 0:
-                    batch, key = self._sample_batch(), self._next_key()
-                    compile_ahead(self.agent.train_step, (self.state, batch, key), self._compiled, display)
-                    display.status(self.update_phase())
-                    self.state, metrics = self.agent.train_step(self.state, batch, key)
-                    self.record_update(jax.device_get(metrics))
-                    display.refresh()
-                self.periodic_jobs(display)
-            display.status("final evaluation")
-            return self.finish()
+        with self._stop, display:
+            try:
+                while not self.finished:
+                    self.collect(self.policy_actions())
+                    self._stop.check()
+                    while self.updates_owed() > 0:
+                        batch, key = self._sample_batch(), self._next_key()
+                        compile_ahead(self.agent.train_step, (self.state, batch, key), self._compiled, display)
+                        display.status(self.update_phase())
+                        self.state, metrics = self.agent.train_step(self.state, batch, key)
+                        self.record_update(jax.device_get(metrics))
+                        display.refresh()
+                        self._stop.check()
+                    self.periodic_jobs(display)
+                display.status("final evaluation")
+                return self.finish()
+            except _StopRequested:
+                display.status("saving")
+                self.save("latest")
+                raise self._stop.interrupted(self.env_steps) from None
 
     @property
     def finished(self) -> bool:
@@ -427,6 +502,23 @@ def _resumed_config(saved: Config, requested: Config | int | None) -> Config:
         return saved
     steps = requested if isinstance(requested, int) else requested.steps
     return dataclasses.replace(saved, steps=steps)
+
+
+def check_resumable(run_dir: Path, saved: Config, config: Config) -> None:
+    """Before anything is built: the run has a `latest` checkpoint, and a new step budget is not below the env steps
+    saved there (the saved budget itself is kept as it is: a finished run resumed evaluates once more)."""
+    checkpointer = Checkpointer(run_dir / "checkpoints")
+    try:
+        done = checkpointer.latest_step("latest")
+    finally:
+        checkpointer.close()
+    if done is None:
+        raise CheckpointError(f"cannot resume {run_dir}: no 'latest' checkpoint in {run_dir / 'checkpoints'} (the "
+                              f"run stopped before its first checkpoint; start it anew in another --logdir)")
+    if config.steps != saved.steps and config.steps < done:
+        raise ConfigError(f"--steps {config.steps:,} is below the {done:,} env steps {run_dir} has already done: "
+                          f"give more than {done:,} to train on, or leave --steps out to keep its budget of "
+                          f"{saved.steps:,}")
 
 
 def compile_ahead(fn, args: tuple, compiled: set, display: _Display) -> None:
@@ -612,6 +704,11 @@ class _Display:
 def train(config: Config, run_dir: str | Path, resume: bool = False, progress: bool | str = True) -> dict[str, Any]:
     """Train `config` into `run_dir` (or continue it with resume=True); returns the final evaluation. progress:
     True (a progress bar on a terminal, one-line summaries otherwise), "lines", or False (quiet)."""
+    agent = read_run_config(run_dir).agent if resume else config.agent
+    if agent != "dreamer":  # a model-free baseline: its own loop, the same run directory
+        from mamba_rl.baselines.run import train_baseline
+
+        return train_baseline(config, run_dir, resume=resume, progress=progress)
     trainer = Trainer(config, run_dir, resume=resume, progress=progress)
     try:
         return trainer.train()

@@ -1,18 +1,23 @@
-"""Model-free meta-RL baselines over the functional (pure-JAX) environments: a shared recurrent PPO and RL2.
+"""Model-free meta-RL baselines over the functional (pure-JAX) environments: a shared recurrent PPO, RL2, VariBAD
+(and VariBAD-Local) and HyperX.
 
 * ``ppo``: GAE, the clipped PPO loss, reward normalisation and the minibatch update over whole meta-episodes.
 * ``recurrent_policy``: the GRU actor-critic and its action distributions.
 * ``rollout``: jitted collection over many parallel tasks (auto-reset into new tasks).
 * ``rl2``: RL2 (hyperparameters, initialisation, one compiled loop of collection + PPO update).
-* ``belief``: VariBAD's VAE (recurrent encoder, reward decoder, ELBO) and its buffer of meta-episodes.
+* ``belief``: VariBAD's VAE (recurrent encoder, reward decoder, ELBO) and its buffer of meta-episodes; its
+  ``decode_window`` makes VariBAD-Local (each belief decodes only the transitions around its own step).
 * ``varibad``: VariBAD (a PPO policy on the VAE's belief, gradients stopped; the VAE trained beside it).
+* ``hyperx``: HyperX (VariBAD plus annealed bonuses for hyper-state novelty, by RND, and for the VAE's error).
 * ``held_out``: the deterministic policy on the project's fixed held-out tasks.
-* ``trainer``: ``train_rl2`` / ``train_varibad``, a thin training loop with logging and held-out evaluation.
+* ``trainer``: ``train_rl2`` / ``train_varibad`` / ``train_hyperx``, a thin training loop with logging and
+  held-out evaluation.
 """
 
+from mamba_rl.baselines.hyperx import HyperX, HyperXConfig
 from mamba_rl.baselines.rl2 import RL2, RL2Config
-from mamba_rl.baselines.trainer import TrainResult, train_agent, train_rl2, train_varibad
+from mamba_rl.baselines.trainer import TrainResult, train_agent, train_hyperx, train_rl2, train_varibad
 from mamba_rl.baselines.varibad import VariBAD, VariBADConfig
 
-__all__ = ["RL2", "RL2Config", "TrainResult", "VariBAD", "VariBADConfig", "train_agent", "train_rl2",
-           "train_varibad"]
+__all__ = ["HyperX", "HyperXConfig", "RL2", "RL2Config", "TrainResult", "VariBAD", "VariBADConfig", "train_agent",
+           "train_hyperx", "train_rl2", "train_varibad"]

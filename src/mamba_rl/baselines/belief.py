@@ -12,6 +12,17 @@ task: the reconstruction errors summed over decode and ELBO terms plus ``kl_weig
 averaged over tasks. ``subsample_elbos`` / ``subsample_decodes`` draw that many ELBO terms (beliefs) and decode
 targets per task uniformly with replacement (None: all), as the original allows for long horizons.
 
+VariBAD-Local (the MAMBA paper, section 3.2: "reconstructing only a small window of 10 transitions around the
+current time step"): ``decode_window`` = N > 0 decodes from belief b (the one after b transitions, which the policy
+acts on at step b) only the N transitions b - N // 2 .. b + N - N // 2 - 1: centred on the step the belief acts
+in, N // 2 transitions it has seen and N - N // 2 from its own step on (5 and 5 for N = 10). Centred because the
+paper says "around" and contrasts it with VariBAD's decoding of past and future alike; with N = 1 it is the
+one-step-ahead reconstruction of Dreamer that the paper compares with. The window is cut at the meta-episode's
+edges (the targets outside it are masked, not shifted: the first and last beliefs decode fewer terms), never at
+sub-episode boundaries (the belief carries across them). Each chosen belief then draws its own decode targets
+from its window: ``subsample_decodes`` of them uniformly with replacement if that is fewer than N, else (and for
+None) all N once, so no pair outside a window is ever drawn and the window is never oversampled.
+
 Deviation: a transition that ends a sub-episode other than the last is not decoded (its reward is still encoded):
 the functional meta-episode returns the next sub-episode's first state in its place, so the state the reward was
 earned in is not stored.
@@ -34,7 +45,7 @@ class BeliefConfig:
     latent_dim: int = 5
     hidden_dim: int = 128  # encoder GRU
     action_embedding: int = 16
-    state_embedding: int = 32
+    encoder_state_embedding: int = 32  # the encoder's (the policy has its own, VariBADConfig.state_embedding)
     reward_embedding: int = 16
     decoder_units: tuple[int, ...] = (64, 32)
     decoder_state_embedding: int = 32
@@ -45,6 +56,7 @@ class BeliefConfig:
     updates_per_iteration: int = 3
     subsample_elbos: int | None = 50
     subsample_decodes: int | None = 50
+    decode_window: int = 0  # 0: decode all H transitions from every belief; N > 0: the N around it (VariBAD-Local)
 
 
 class Transitions(NamedTuple):
@@ -59,9 +71,9 @@ class Transitions(NamedTuple):
 class BeliefEncoder(nnx.Module):
     def __init__(self, state_dim: int, action_dim: int, config: BeliefConfig, rngs: nnx.Rngs):
         self.action_embed = nnx.Linear(action_dim, config.action_embedding, rngs=rngs)
-        self.state_embed = nnx.Linear(state_dim, config.state_embedding, rngs=rngs)
+        self.state_embed = nnx.Linear(state_dim, config.encoder_state_embedding, rngs=rngs)
         self.reward_embed = nnx.Linear(1, config.reward_embedding, rngs=rngs)
-        inputs = config.action_embedding + config.state_embedding + config.reward_embedding
+        inputs = config.action_embedding + config.encoder_state_embedding + config.reward_embedding
         self.gru = GRU(inputs, config.hidden_dim, rngs)
         self.mean = nnx.Linear(config.hidden_dim, config.latent_dim, rngs=rngs)
         self.logvar = nnx.Linear(config.hidden_dim, config.latent_dim, rngs=rngs)
@@ -127,27 +139,45 @@ def _term_indices(key: jax.Array, batch: int, count: int, subsample: int | None)
     return jax.random.randint(key, (batch, subsample), 0, count)
 
 
+def decode_pairs(key: jax.Array, batch: int, horizon: int, config: BeliefConfig):
+    """The (belief, transition) pairs the reconstruction sums over, per meta-episode of H transitions: belief
+    indices [B, E] into the H + 1 beliefs, transition indices [B, E, D] (clipped into 0 .. H - 1) and whether each
+    pair counts, bool[B, E, D] (False where a window reaches past the meta-episode); see the module docstring."""
+    elbo_key, decode_key = jax.random.split(key)
+    beliefs = _term_indices(elbo_key, batch, horizon + 1, config.subsample_elbos)  # [B, E]
+    window = config.decode_window
+    if window <= 0:  # global: the same targets for every belief
+        targets = _term_indices(decode_key, batch, horizon, config.subsample_decodes)  # [B, D]
+        targets = jnp.broadcast_to(targets[:, None], (batch, beliefs.shape[1], targets.shape[1]))  # [B, E, D]
+        return beliefs, targets, jnp.ones(targets.shape, bool)
+    if config.subsample_decodes is None or config.subsample_decodes >= window:
+        offsets = jnp.broadcast_to(jnp.arange(window), (*beliefs.shape, window))  # [B, E, N]
+    else:
+        offsets = jax.random.randint(decode_key, (*beliefs.shape, config.subsample_decodes), 0, window)  # [B, E, D]
+    targets = beliefs[..., None] - window // 2 + offsets  # [B, E, D]
+    inside = (targets >= 0) & (targets < horizon)
+    return beliefs, jnp.clip(targets, 0, horizon - 1), inside
+
+
 def elbo_loss(model: BeliefModel, transitions: Transitions, key: jax.Array, config: BeliefConfig):
     """The negative ELBO averaged over the B meta-episodes, and its parts (see the module docstring)."""
     batch, horizon = transitions.rewards.shape
-    sample_key, elbo_key, decode_key = jax.random.split(key, 3)
+    sample_key, pairs_key = jax.random.split(key)
     mean, logvar = model.encoder.meta_episode_beliefs(transitions)  # [B, H + 1, L]
     prior_mean = jnp.concatenate([jnp.zeros_like(mean[:, :1]), mean[:, :-1]], axis=1)  # q_{t-1}, N(0, I) first
     prior_logvar = jnp.concatenate([jnp.zeros_like(logvar[:, :1]), logvar[:, :-1]], axis=1)
     kl = gaussian_kl(mean, logvar, prior_mean, prior_logvar)  # [B, H + 1]
     latents = mean + jnp.exp(0.5 * logvar) * jax.random.normal(sample_key, mean.shape)  # [B, H + 1, L]
 
-    elbo_terms = _term_indices(elbo_key, batch, horizon + 1, config.subsample_elbos)  # [B, E]
-    decode_terms = _term_indices(decode_key, batch, horizon, config.subsample_decodes)  # [B, D]
+    beliefs, targets, inside = decode_pairs(pairs_key, batch, horizon, config)  # [B, E], [B, E, D], [B, E, D]
     take = jax.vmap(lambda x, i: x[i])
-    chosen_latents = take(latents, elbo_terms)  # [B, E, L]
-    states, rewards = take(transitions.next_states, decode_terms), take(transitions.rewards, decode_terms)  # [B, D]
-    weights = take(transitions.decodable, decode_terms).astype(jnp.float32)  # [B, D]
-    predicted = model.decoder(chosen_latents[:, :, None, :].repeat(states.shape[1], axis=2),
-                              jnp.broadcast_to(states[:, None], (batch, elbo_terms.shape[1], *states.shape[1:])))
-    squared = jnp.square(predicted - rewards[:, None, :]) * weights[:, None, :]  # [B, E, D]
+    chosen_latents = take(latents, beliefs)  # [B, E, L]
+    states, rewards = take(transitions.next_states, targets), take(transitions.rewards, targets)  # [B, E, D, (S)]
+    weights = (take(transitions.decodable, targets) & inside).astype(jnp.float32)  # [B, E, D]
+    latent_per_pair = jnp.broadcast_to(chosen_latents[:, :, None], (*targets.shape, chosen_latents.shape[-1]))
+    squared = jnp.square(model.decoder(latent_per_pair, states) - rewards) * weights  # [B, E, D]
     reconstruction = jnp.sum(squared, axis=(1, 2))  # [B]
-    kl_chosen = jnp.sum(take(kl, elbo_terms), axis=1)  # [B]
+    kl_chosen = jnp.sum(take(kl, beliefs), axis=1)  # [B]
     loss = jnp.mean(reconstruction + config.kl_weight * kl_chosen)
     return loss, {"vae_loss": loss, "reconstruction": jnp.mean(reconstruction), "kl": jnp.mean(kl_chosen)}
 

@@ -158,11 +158,14 @@ def normalize_rewards(
 
 
 def window_targets(normalizer: RewardNormalizer, rewards: jax.Array, values: jax.Array, dones: jax.Array,
-                   last_value: jax.Array, config: PPOConfig) -> tuple[RewardNormalizer, jax.Array, jax.Array]:
-    """A collected window's PPO targets: the rewards [T, N] normalised (if configured), then GAE:
-    ``(normalizer, advantages [T, N], returns [T, N])``."""
+                   last_value: jax.Array, config: PPOConfig,
+                   bonus: jax.Array | None = None) -> tuple[RewardNormalizer, jax.Array, jax.Array]:
+    """A collected window's PPO targets: the rewards [T, N] normalised (if configured), plus ``bonus`` [T, N] (an
+    intrinsic reward, already scaled) where given, then GAE: ``(normalizer, advantages [T, N], returns [T, N])``."""
     if config.normalize_rewards:
         normalizer, rewards = normalize_rewards(normalizer, rewards, dones, config.gamma, config.reward_clip)
+    if bonus is not None:
+        rewards = rewards + bonus
     advantages, returns = generalized_advantages(rewards, values, dones, last_value, config.gamma, config.gae_lambda)
     return normalizer, advantages, returns
 

@@ -1,5 +1,5 @@
-"""``train_rl2`` / ``train_varibad``: the thin stateful loop around an agent's ``train_iterations``, with logging and
-held-out evaluation.
+"""``train_rl2`` / ``train_varibad`` / ``train_hyperx``: the thin stateful loop around an agent's
+``train_iterations``, with logging and held-out evaluation.
 
 Iterations run in compiled chunks (one ``jax.lax.scan`` of several collection + update iterations per call); after
 each chunk the per-iteration metrics come to the host, go to ``log_fn`` and the history, and the policy is scored on
@@ -17,6 +17,7 @@ import jax
 import numpy as np
 
 from mamba_rl.baselines.held_out import HeldOutEvaluator
+from mamba_rl.baselines.hyperx import HyperX, HyperXConfig
 from mamba_rl.baselines.rl2 import RL2, RL2Config
 from mamba_rl.baselines.varibad import VariBAD, VariBADConfig
 from mamba_rl.envs.core import FunctionalEnv
@@ -26,8 +27,8 @@ from mamba_rl.evaluate import HELD_OUT_SEED
 
 @dataclass
 class TrainResult:
-    agent: Any  # RL2 or VariBAD
-    state: Any  # the agent's state (RL2State or VariBADState)
+    agent: Any  # RL2, VariBAD or HyperX
+    state: Any  # the agent's state (RL2State, VariBADState or HyperXState)
     history: list[dict[str, float]] = field(default_factory=list)  # one row per iteration
     evaluations: list[dict[str, Any]] = field(default_factory=list)  # one row per held-out evaluation
 
@@ -48,38 +49,37 @@ def resolve_functional_env(env: str | FunctionalEnv, env_kwargs: dict[str, Any] 
     return functional
 
 
-def train_rl2(
-    env: str | FunctionalEnv,
-    total_steps: int,
-    seed: int = 0,
-    num_tasks: int | None = None,
-    config: RL2Config | None = None,
-    *,
-    env_kwargs: dict[str, Any] | None = None,
-    **loop_options: Any,
-) -> TrainResult:
+def _train(agent_class: type, config: Any, env: str | FunctionalEnv, total_steps: int, seed: int,
+           num_tasks: int | None, env_kwargs: dict[str, Any] | None, loop_options: dict[str, Any]) -> TrainResult:
+    if num_tasks is not None:
+        config = config.replace(num_tasks=num_tasks)
+    return train_agent(agent_class(resolve_functional_env(env, env_kwargs), config), total_steps, seed, **loop_options)
+
+
+def train_rl2(env: str | FunctionalEnv, total_steps: int, seed: int = 0, num_tasks: int | None = None,
+              config: RL2Config | None = None, *, env_kwargs: dict[str, Any] | None = None,
+              **loop_options: Any) -> TrainResult:
     """Train RL2 for at least ``total_steps`` env steps; ``loop_options`` as ``train_agent``'s."""
-    config = config or RL2Config()
-    if num_tasks is not None:
-        config = config.replace(num_tasks=num_tasks)
-    return train_agent(RL2(resolve_functional_env(env, env_kwargs), config), total_steps, seed, **loop_options)
+    return _train(RL2, config or RL2Config(), env, total_steps, seed, num_tasks, env_kwargs, loop_options)
 
 
-def train_varibad(
-    env: str | FunctionalEnv,
-    total_steps: int,
-    seed: int = 0,
-    num_tasks: int | None = None,
-    config: VariBADConfig | None = None,
-    *,
-    env_kwargs: dict[str, Any] | None = None,
-    **loop_options: Any,
-) -> TrainResult:
-    """Train VariBAD for at least ``total_steps`` env steps; ``loop_options`` as ``train_agent``'s."""
-    config = config or VariBADConfig()
-    if num_tasks is not None:
-        config = config.replace(num_tasks=num_tasks)
-    return train_agent(VariBAD(resolve_functional_env(env, env_kwargs), config), total_steps, seed, **loop_options)
+def train_varibad(env: str | FunctionalEnv, total_steps: int, seed: int = 0, num_tasks: int | None = None,
+                  config: VariBADConfig | None = None, *, env_kwargs: dict[str, Any] | None = None,
+                  **loop_options: Any) -> TrainResult:
+    """Train VariBAD (VariBAD-Local with ``config.replace(decode_window=10)``) for at least ``total_steps`` env
+    steps; ``loop_options`` as ``train_agent``'s."""
+    return _train(VariBAD, config or VariBADConfig(), env, total_steps, seed, num_tasks, env_kwargs, loop_options)
+
+
+def train_hyperx(env: str | FunctionalEnv, total_steps: int, seed: int = 0, num_tasks: int | None = None,
+                 config: HyperXConfig | None = None, *, env_kwargs: dict[str, Any] | None = None,
+                 **loop_options: Any) -> TrainResult:
+    """Train HyperX for at least ``total_steps`` env steps, its bonus weights annealed to 0 over them (unless
+    ``config.total_steps`` says otherwise); ``loop_options`` as ``train_agent``'s."""
+    config = config or HyperXConfig()
+    if config.total_steps is None:
+        config = config.replace(total_steps=total_steps)
+    return _train(HyperX, config, env, total_steps, seed, num_tasks, env_kwargs, loop_options)
 
 
 def train_agent(
@@ -94,9 +94,10 @@ def train_agent(
     max_seconds: float | None = None,
     log_fn: Callable[[dict[str, Any]], None] | None = None,
 ) -> TrainResult:
-    """Train ``agent`` (``RL2`` or ``VariBAD``) for at least ``total_steps`` env steps (whole iterations of N x T).
+    """Train ``agent`` (``RL2``, ``VariBAD`` or ``HyperX``) for at least ``total_steps`` env steps (whole
+    iterations of N x T).
 
-    ``log_fn`` receives every iteration's row (``env_steps``, ``wall_clock_s``, ``iteration``, the PPO metrics and
+    ``log_fn`` receives every iteration's row (``env_steps``, ``wall_clock_s``, ``iteration``, the agent's metrics and
     ``episode_return``, the mean return of the meta-episodes finished in that iteration) and every evaluation's row
     (``held_out_return_mean``, ``held_out_return_std``, ``held_out_sub_means``, ``task_set_hash``). Evaluations run
     before training, when ``eval_every_steps`` more steps were taken since the last one (checked after each chunk)

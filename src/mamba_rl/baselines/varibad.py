@@ -8,6 +8,8 @@ whole meta-episodes, ``updates_per_iteration`` batches after each PPO update.
 
 ``VariBAD.train_iterations(state, n)`` is one jitted ``jax.lax.scan`` over n iterations of (collect N tasks x H
 steps, add them to the buffer, PPO update, VAE updates); the interface is RL2's (``trainer.train_agent``).
+VariBAD-Local (the MAMBA paper's variant that decodes only a window of transitions around each belief) is
+``VariBADConfig().replace(decode_window=10)`` (``belief.py``); HyperX (``hyperx.py``) builds on this class.
 
 Hyperparameters: the original point-robot configuration (``BASELINES.md``): policy [128, 128, 128] tanh over state
 and latent embeddings of 64 (tanh), GRU 128, latent 5, embeddings action 16 / state 32 / reward 16, reward decoder
@@ -24,7 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple, Sequence
+from typing import Any, Callable, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -53,7 +55,7 @@ from mamba_rl.baselines.ppo import (
     window_targets,
 )
 from mamba_rl.baselines.recurrent_policy import Categorical, Gaussian, MLPHead, env_action
-from mamba_rl.baselines.rollout import PolicyObservation, RolloutState, collect, start_rollout
+from mamba_rl.baselines.rollout import PolicyObservation, RolloutState, Trajectory, collect, start_rollout
 from mamba_rl.envs.core import FunctionalEnv
 from mamba_rl.envs.meta import MetaEpisodeFn
 
@@ -74,6 +76,10 @@ class VariBADConfig:
             names = {f.name for f in dataclasses.fields(config)}
             groups[name] = dataclasses.replace(config, **{k: changes.pop(k) for k in list(changes) if k in names})
         return dataclasses.replace(self, **groups, **changes)
+
+
+# bonus_fn(trajectory [T, N], its meta-episodes [N, H]) -> (intrinsic reward [T, N], aux): see _collect_and_update
+BonusFn = Callable[[Trajectory, Transitions], tuple[jax.Array, Any]]
 
 
 class VariBADState(NamedTuple):
@@ -229,15 +235,25 @@ class VariBAD:
         return belief_params, belief_opt, jax.tree_util.tree_map(jnp.mean, metrics)
 
     def _iteration(self, state: VariBADState, _) -> tuple[VariBADState, dict[str, jax.Array]]:
+        state, metrics, _ = self._collect_and_update(state)
+        return state, metrics
+
+    def _collect_and_update(self, state: VariBADState, bonus_fn: BonusFn | None = None):
+        """One iteration: collect a window, store it, PPO update, VAE updates: ``(state, metrics, aux)``.
+
+        ``bonus_fn(trajectory, transitions) -> (bonus [T, N], aux)``, given, adds an intrinsic reward to the
+        normalised task reward before GAE (HyperX); it sees the window before any update (aux is None without it).
+        """
         ppo = self.config.ppo
         key, ppo_key, vae_key = jax.random.split(state.key, 3)
         initial_hidden = state.rollout.carry
         rollout, trajectory, last_value, episodes = collect(self.meta_fn, self.policy_step, state.params,
                                                             state.rollout, self.rollout_steps)
-        buffer = add_meta_episodes(state.buffer, self.transitions_of(trajectory.rewards,
-                                                                     trajectory.next_observations))
+        transitions = self.transitions_of(trajectory.rewards, trajectory.next_observations)  # [N, H, ...]
+        buffer = add_meta_episodes(state.buffer, transitions)
+        bonus, aux = bonus_fn(trajectory, transitions) if bonus_fn is not None else (None, None)
         normalizer, advantages, returns = window_targets(state.reward_normalizer, trajectory.rewards, trajectory.values,
-                                                         trajectory.dones, last_value, ppo)
+                                                         trajectory.dones, last_value, ppo, bonus)
         mean, logvar = self._window_beliefs(state.params["belief"], initial_hidden, trajectory.observations)
         batch = PPOBatch((trajectory.observations, mean, logvar), jnp.zeros((self.config.num_tasks, 1)),
                          trajectory.actions, trajectory.log_probs, trajectory.values, advantages, returns)
@@ -249,7 +265,7 @@ class VariBAD:
         metrics = {**metrics, **vae_metrics, **window_metrics(episodes, returns, trajectory.values, normalizer)}
         params = {"policy": policy_params, "belief": belief_params}
         return VariBADState(params, policy_opt, belief_opt, rollout, normalizer, buffer, key,
-                            state.iteration + 1), metrics
+                            state.iteration + 1), metrics, aux
 
     def _train_iterations(self, state: VariBADState, num_iterations: int):
         return jax.lax.scan(self._iteration, state, None, length=num_iterations)

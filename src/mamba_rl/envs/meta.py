@@ -132,7 +132,8 @@ class MetaEpisodeFn:
 
 
 def resolve_episode_lengths(env: gymnasium.Env, sub_episode_length: int | None, num_sub_episodes: int | None):
-    """(T, K) from explicit values, else from the env's attributes of those names; a clear error if absent."""
+    """(T, K) from explicit values, else from the env's attributes of those names, else (T only) from the
+    `max_episode_steps` it was registered with (its TimeLimit); a clear error if absent."""
     resolved = {}
     for name, given in (("sub_episode_length", sub_episode_length), ("num_sub_episodes", num_sub_episodes)):
         if given is None:
@@ -140,10 +141,14 @@ def resolve_episode_lengths(env: gymnasium.Env, sub_episode_length: int | None, 
                 given = env.get_wrapper_attr(name)
             except AttributeError:
                 given = None
+        if given is None and name == "sub_episode_length" and env.spec is not None:
+            given = env.spec.max_episode_steps
         if given is None:
+            registered = " or register the env with max_episode_steps=N" if name == "sub_episode_length" else ""
             raise ValueError(
-                f"{type(env.unwrapped).__name__} does not say its {name}: pass {name}=... "
-                f"(to make_vector / MetaEpisode) or give the environment an attribute `{name}`"
+                f"{type(env.unwrapped).__name__} does not say its {name}: give it with --set env_kwargs.{name}=N "
+                f"({name}=N to make_vector / MetaEpisode){registered}, or give the environment an attribute "
+                f"`{name}`"
             )
         if int(given) < 1:
             raise ValueError(f"{name} must be >= 1, got {given}")

@@ -146,7 +146,15 @@ def make_functional(env_id: str, **kwargs: Any) -> FunctionalEnv | None:
     """The functional env for ``env_id``; None for a Gymnasium id without one; ValueError if unknown."""
     gym_id = canonical_id(env_id)
     if gym_id in _FUNCTIONAL:
-        return _FUNCTIONAL[gym_id].make(**kwargs)
+        make = _FUNCTIONAL[gym_id].make
+        parameters = inspect.signature(make).parameters.values()
+        if all(p.kind is not inspect.Parameter.VAR_KEYWORD for p in parameters):
+            names = [p.name for p in parameters if p.kind is not inspect.Parameter.VAR_POSITIONAL]
+            unknown = [name for name in kwargs if name not in names]
+            if unknown:
+                raise ValueError(f"environment {env_id} takes no argument {unknown[0]!r} (given as --set "
+                                 f"env_kwargs.{unknown[0]}=...); its arguments: {', '.join(names)}")
+        return make(**kwargs)
     if _gymnasium_id_exists(gym_id):
         return None
     raise ValueError(_known_ids_message(env_id))

@@ -1,0 +1,181 @@
+"""The model-free baselines as presets: config, run directory, eval, resume, sweep estimate, seeds."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from mamba_rl import cli
+from mamba_rl.baselines.run import BaselinePolicy, baseline_config, build_baseline
+from mamba_rl.config import ConfigError, make_config, parse_overrides
+from mamba_rl.logger import read_metrics
+
+TINY = ["--set", "baseline.num_tasks=8", "--set", "baseline.num_minibatches=4", "--set", "eval_tasks=10",
+        "--set", "eval_every=2400", "--set", "checkpoint_every=2400", "--set", "log_every=1"]
+
+
+def test_presets_set_the_agent_and_their_hyperparameters():
+    assert make_config("rl2", "PRN").agent == "rl2"
+    assert make_config("varibad-local", "PRN").baseline == {"decode_window": 10}
+    rl2 = baseline_config(make_config("rl2", "PRN", parse_overrides(["baseline.lr=3e-4", "baseline.num_tasks=64"])))
+    assert (rl2.ppo.lr, rl2.num_tasks, rl2.ppo.gamma) == (3e-4, 64, 0.99)  # the point-robot gamma on PRN
+    rooms = baseline_config(make_config("varibad", "Rooms-3", {"baseline": {"policy_units": [16, 16]}}))
+    assert rooms.ppo.gamma == 0.95 and rooms.belief.kl_weight == 0.01  # the grid-world family defaults
+    assert rooms.policy_units == (16, 16)  # a JSON list becomes the tuple the config holds
+
+
+@pytest.mark.parametrize("preset", ["rl2", "varibad", "hyperx"])
+def test_every_hyperparameter_has_one_name(preset):
+    from mamba_rl.baselines.run import describe_baseline
+
+    lines = describe_baseline(make_config(preset, "Rooms-3")).splitlines()  # raises on a name used twice
+    names = [line.split("=")[0].strip() for line in lines]
+    assert len(names) == len(set(names)) > 15 and "lr" in names
+    assert any("(default" in line for line in lines)  # the Rooms family values are marked
+
+
+def test_bad_baseline_settings_are_refused_by_name():
+    with pytest.raises(ConfigError, match=r"baseline.learning_rate is not a rl2 hyperparameter; known: .*\blr\b"):
+        baseline_config(make_config("rl2", "PRN", {"baseline": {"learning_rate": 1e-3}}))
+    with pytest.raises(ConfigError, match="agent=dreamer"):
+        make_config("mamba", "PRN", {"baseline": {"lr": 1e-3}})
+    with pytest.raises(ConfigError, match="num_minibatches"):
+        build_baseline(make_config("rl2", "PRN", {"baseline": {"num_tasks": 10}}))
+    with pytest.raises(ConfigError, match="no pure-JAX form"):
+        build_baseline(make_config("rl2", "mamba_rl/Reacher1-v0"))
+
+
+def test_the_step_wise_policy_scores_what_the_jitted_evaluation_scores():
+    """The pictures act step by step (sub-episode starts, previous actions and the time rebuilt on the host);
+    with a goal radius that rewards every step differently, any mistake there changes the return."""
+    from mamba_rl.viz.policy_pictures import policy_meta_episode
+
+    config = make_config("rl2", "PRN", {"baseline": {"num_tasks": 8, "num_minibatches": 4},
+                                        "env_kwargs": {"goal_radius": 2.0, "sub_episode_length": 20}})
+    agent = build_baseline(config)
+    params = agent.init(jax.random.PRNGKey(3)).params
+    leaves, tree = jax.tree_util.tree_flatten(params)  # random weights of scale ~0.5: a policy that moves
+    keys = jax.random.split(jax.random.PRNGKey(4), len(leaves))
+    params = tree.unflatten([0.5 * jax.random.normal(k, x.shape) for k, x in zip(keys, leaves)])
+    policy = BaselinePolicy(config, agent, params)
+    for task_seed in (5, 6):
+        stepped = policy_meta_episode(policy, task_seed)["sub_episode_returns"]
+        jitted = policy.held_out_evaluation(1, task_seed).sub_returns[0]
+        assert np.abs(stepped).min() > 0.1
+        np.testing.assert_allclose(stepped, jitted, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.slow
+def test_rl2_run_directory_eval_and_exact_resume(tmp_path, capsys):
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    assert cli.main(["train", "--env", "PRN", "--preset", "rl2", "--steps", "9600", "--logdir", str(straight),
+                     "--no-progress", *TINY]) == 0
+    assert cli.main(["train", "--env", "PRN", "--preset", "rl2", "--steps", "4800", "--logdir", str(split),
+                     "--no-progress", *TINY]) == 0
+    assert cli.main(["train", "--logdir", str(split), "--resume", "--steps", "9600", "--no-progress"]) == 0
+    for run in (straight, split):
+        assert {"config.json", "metrics.jsonl", "eval_final.json", "tb", "checkpoints"} <= {p.name for p in run.iterdir()}
+    rows = read_metrics(straight)
+    train_rows = [r for r in rows if "train/episode_return" in r]
+    assert [r["step"] for r in train_rows] == [2400, 4800, 7200, 9600]  # one row per iteration (8 tasks x 300)
+    assert [r["step"] for r in rows if "eval/return_mean" in r] == [0, 2400, 4800, 7200, 9600]
+    # the whole state (rollout envs, hidden states, normaliser, RNG) is in the checkpoint: the resumed run's
+    # iterations 3-4 are the uninterrupted run's
+    resumed = [r for r in read_metrics(split) if "train/episode_return" in r]
+    for a, b in zip(train_rows[2:], resumed[2:]):
+        assert a["step"] == b["step"] and a["train/policy_loss"] == b["train/policy_loss"]
+    final = [json.loads((run / "eval_final.json").read_text()) for run in (straight, split)]
+    assert final[0]["return_mean"] == final[1]["return_mean"] and final[0]["env_steps"] == 9600
+    capsys.readouterr()
+    assert cli.main(["eval", str(straight), "--checkpoint", "latest", "--episodes", "10"]) == 0
+    written = json.loads((straight / "eval_latest.json").read_text())
+    assert written["return_mean"] == pytest.approx(final[0]["return_mean"])  # the same 10 held-out tasks
+    assert written["task_set_hash"] == final[0]["task_set_hash"]
+
+
+def test_sweep_estimates_a_baseline_from_its_iteration_time():
+    from mamba_rl.sweep import PlannedRun, Timing, estimate_run_s
+
+    config = make_config("rl2", "PRN", {"steps": 1_000_000, "eval_every": 500_000})
+    timing = Timing(update_s=2.0, compile_s=30.0, step_call_s=0.0, sequence_length=0, num_sub_episodes=3,
+                    meta_episode_length=300, iteration_steps=76_800, eval_s=1.0)
+    run = PlannedRun(env_id="PRN", preset="rl2", seed=0, config=config, run_dir=None)
+    run.status, run.env_steps, run.target_steps = "new", 0, 1_000_000
+    assert estimate_run_s(run, timing) == pytest.approx(30.0 + 14 * 2.0 + 3 * 1.0)  # ceil(1M / 76.8k) iterations
+
+
+def test_sweep_budgets_per_preset(tmp_path):
+    from mamba_rl.sweep import plan_sweep, preset_budgets
+
+    runs = plan_sweep(["PRN"], ["mamba", "rl2"], [0], [(None, 1000), ("rl2", 5000)], tmp_path)
+    assert {(r.preset, r.config.steps, r.target_steps) for r in runs} == {("mamba", 1000, 1000), ("rl2", 5000, 5000)}
+    with pytest.raises(ConfigError, match="no step budget for mamba"):
+        preset_budgets([("rl2", 5000)], ["mamba", "rl2"])
+    with pytest.raises(ConfigError, match="hyperx is not one of the swept presets"):
+        preset_budgets([(None, 10), ("hyperx", 5000)], ["mamba", "rl2"])
+    with pytest.raises(ConfigError, match="more than once"):
+        preset_budgets([(None, 10), (None, 20)], ["mamba"])
+
+
+@pytest.mark.slow
+def test_a_baseline_sweep_is_evaluated_and_reported(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    assert cli.main(["sweep", "--env", "PRN", "--preset", "rl2", "--seeds", "2", "--steps", "rl2=4800", "--out",
+                     str(out), "--no-progress", *TINY]) == 0
+    assert cli.main(["evaluate-sweep", str(out), "--episodes", "10"]) == 0
+    assert cli.main(["report", str(out)]) == 0
+    index = json.loads((out / "sweep_eval.json").read_text())
+    assert sorted(r["seed"] for r in index["runs"]) == [0, 1] and {r["preset"] for r in index["runs"]} == {"rl2"}
+    report = (out / "report.md").read_text()
+    assert "| PRN |" in report and "paper: RL2" in report
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset", ["varibad-local", "hyperx"])  # plain varibad: test_baselines_varibad.py
+def test_each_belief_preset_trains_evaluates_and_resumes(tmp_path, preset, capsys):
+    run = tmp_path / preset
+    small = ["--set", "baseline.buffer_size=64", "--set", "baseline.batch_tasks=4"]
+    assert cli.main(["train", "--env", "PRN", "--preset", preset, "--steps", "2400", "--logdir", str(run),
+                     "--no-progress", *TINY, *small]) == 0
+    assert cli.main(["train", "--logdir", str(run), "--resume", "--steps", "4800", "--no-progress"]) == 0
+    config = json.loads((run / "config.json").read_text())
+    assert config["agent"] == preset.split("-")[0] and config["steps"] == 4800
+    rows = read_metrics(run)
+    assert [r["step"] for r in rows if "train/episode_return" in r] == [2400, 4800]
+    train_rows = [r for r in rows if "train/episode_return" in r]
+    assert all(np.isfinite(v) for r in train_rows for k, v in r.items() if k.startswith("train/"))
+    if preset == "hyperx":  # the bonuses anneal over the run's budget: 2,400 steps, then 4,800 once resumed
+        assert [r["train/bonus_weight"] for r in train_rows] == [1.0, 0.5]
+    final = json.loads((run / "eval_final.json").read_text())
+    assert final["env_steps"] == 4800 and final["episodes"] == 10
+
+
+@pytest.mark.slow
+def test_ctrl_c_saves_latest_and_the_run_resumes(tmp_path, capsys):
+    import os
+    import signal
+    import threading
+    import time
+
+    run = tmp_path / "run"
+
+    def interrupt_after_the_first_iterations():
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not (run / "metrics.jsonl").exists() or \
+                '"train/episode_return"' not in (run / "metrics.jsonl").read_text():
+            time.sleep(0.05)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    threading.Thread(target=interrupt_after_the_first_iterations, daemon=True).start()
+    code = cli.main(["train", "--env", "PRN", "--preset", "rl2", "--steps", "2400000", "--logdir", str(run),
+                     "--no-progress", *TINY])
+    assert code == 130
+    assert "resume with:" in capsys.readouterr().err
+    from mamba_rl.checkpoint import Checkpointer
+
+    with Checkpointer(run / "checkpoints") as checkpointer:
+        saved = checkpointer.latest_step("latest")
+    assert saved >= 2400 and saved % 2400 == 0 and not list((run / "checkpoints").rglob("*tmp*"))
+    assert cli.main(["train", "--logdir", str(run), "--resume", "--steps", str(saved + 2400), "--no-progress"]) == 0
+    assert json.loads((run / "eval_final.json").read_text())["env_steps"] == saved + 2400
