@@ -34,14 +34,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from mamba_rl.baselines import VariBAD, VariBADConfig, train_agent  # noqa: E402
 from mamba_rl.baselines.held_out import HeldOutEvaluator  # noqa: E402
+from mamba_rl.baselines.run import BASELINE_ENV_DEFAULTS  # noqa: E402
 from mamba_rl.baselines.trainer import resolve_functional_env  # noqa: E402
 from mamba_rl.envs.meta import MetaEpisodeFn  # noqa: E402
 from mamba_rl.envs.rooms import rooms_reference_policy, rooms_reference_policy_init  # noqa: E402
 
 ENV = "Rooms-4"
 PAPER_ROOMS4 = {"varibad": 14.1, "varibad_local": 88.1, "mamba": 136.7}  # the MAMBA paper's appendix table
-GRID_WORLD = dict(gamma=0.95, gae_lambda=0.95, clip_ratio=0.05, entropy_coef=0.01, num_minibatches=4,
-                  policy_units=(32,), hidden_dim=64, decoder_units=(32, 32), kl_weight=0.01, batch_tasks=25)
+GRID_WORLD = BASELINE_ENV_DEFAULTS["varibad"]["Rooms"]  # what `--preset varibad` trains on Rooms
 COLOURS = {"varibad": "tab:blue", "varibad_local": "tab:orange"}
 
 

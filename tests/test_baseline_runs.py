@@ -66,26 +66,51 @@ def test_the_step_wise_policy_scores_what_the_jitted_evaluation_scores():
         np.testing.assert_allclose(stepped, jitted, rtol=1e-4, atol=1e-4)
 
 
+def interrupt_after_the_first_iteration(run) -> None:
+    """From a thread: SIGINT to this process once the run has logged its first training iteration."""
+    import os
+    import signal
+    import threading
+    import time
+
+    def wait_and_interrupt():
+        deadline = time.monotonic() + 120
+        metrics = run / "metrics.jsonl"
+        while time.monotonic() < deadline and not (metrics.exists() and '"train/episode_return"' in metrics.read_text()):
+            time.sleep(0.05)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    threading.Thread(target=wait_and_interrupt, daemon=True).start()
+
+
 @pytest.mark.slow
-def test_rl2_run_directory_eval_and_exact_resume(tmp_path, capsys):
-    straight, split = tmp_path / "straight", tmp_path / "split"
+def test_rl2_run_directory_ctrl_c_exact_resume_and_eval(tmp_path, capsys):
+    from mamba_rl.checkpoint import Checkpointer
+
+    straight, stopped = tmp_path / "straight", tmp_path / "stopped"
     assert cli.main(["train", "--env", "PRN", "--preset", "rl2", "--steps", "9600", "--logdir", str(straight),
                      "--no-progress", *TINY]) == 0
-    assert cli.main(["train", "--env", "PRN", "--preset", "rl2", "--steps", "4800", "--logdir", str(split),
-                     "--no-progress", *TINY]) == 0
-    assert cli.main(["train", "--logdir", str(split), "--resume", "--steps", "9600", "--no-progress"]) == 0
-    for run in (straight, split):
+    interrupt_after_the_first_iteration(stopped)
+    assert cli.main(["train", "--env", "PRN", "--preset", "rl2", "--steps", "9600", "--logdir", str(stopped),
+                     "--no-progress", *TINY]) == 130  # Ctrl-C: `latest` saved after the iterations under way
+    assert "resume with:" in capsys.readouterr().err
+    with Checkpointer(stopped / "checkpoints") as checkpointer:
+        saved = checkpointer.latest_step("latest")
+    assert saved in (2400, 4800, 7200) and not list((stopped / "checkpoints").rglob("*tmp*"))
+    assert cli.main(["train", "--logdir", str(stopped), "--resume", "--no-progress"]) == 0
+    for run in (straight, stopped):
         assert {"config.json", "metrics.jsonl", "eval_final.json", "tb", "checkpoints"} <= {p.name for p in run.iterdir()}
     rows = read_metrics(straight)
     train_rows = [r for r in rows if "train/episode_return" in r]
     assert [r["step"] for r in train_rows] == [2400, 4800, 7200, 9600]  # one row per iteration (8 tasks x 300)
     assert [r["step"] for r in rows if "eval/return_mean" in r] == [0, 2400, 4800, 7200, 9600]
     # the whole state (rollout envs, hidden states, normaliser, RNG) is in the checkpoint: the resumed run's
-    # iterations 3-4 are the uninterrupted run's
-    resumed = [r for r in read_metrics(split) if "train/episode_return" in r]
-    for a, b in zip(train_rows[2:], resumed[2:]):
-        assert a["step"] == b["step"] and a["train/policy_loss"] == b["train/policy_loss"]
-    final = [json.loads((run / "eval_final.json").read_text()) for run in (straight, split)]
+    # iterations after it are the uninterrupted run's
+    resumed = {r["step"]: r for r in read_metrics(stopped) if "train/episode_return" in r}
+    for row in train_rows:
+        if row["step"] > saved:
+            assert row["train/policy_loss"] == resumed[row["step"]]["train/policy_loss"]
+    final = [json.loads((run / "eval_final.json").read_text()) for run in (straight, stopped)]
     assert final[0]["return_mean"] == final[1]["return_mean"] and final[0]["env_steps"] == 9600
     capsys.readouterr()
     assert cli.main(["eval", str(straight), "--checkpoint", "latest", "--episodes", "10"]) == 0
@@ -121,61 +146,33 @@ def test_sweep_budgets_per_preset(tmp_path):
 @pytest.mark.slow
 def test_a_baseline_sweep_is_evaluated_and_reported(tmp_path, capsys):
     out = tmp_path / "sweep"
-    assert cli.main(["sweep", "--env", "PRN", "--preset", "rl2", "--seeds", "2", "--steps", "rl2=4800", "--out",
-                     str(out), "--no-progress", *TINY]) == 0
+    assert cli.main(["sweep", "--env", "PRN", "--preset", "rl2", "varibad-local", "--seeds", "1", "--steps", "4800",
+                     "--out", str(out), "--no-progress", *TINY]) == 0
     assert cli.main(["evaluate-sweep", str(out), "--episodes", "10"]) == 0
     assert cli.main(["report", str(out)]) == 0
     index = json.loads((out / "sweep_eval.json").read_text())
-    assert sorted(r["seed"] for r in index["runs"]) == [0, 1] and {r["preset"] for r in index["runs"]} == {"rl2"}
+    assert sorted(r["preset"] for r in index["runs"]) == ["rl2", "varibad-local"]
     report = (out / "report.md").read_text()
-    assert "| PRN |" in report and "paper: RL2" in report
+    assert "| PRN |" in report and "paper: RL2" in report and "paper: VariBAD-Local" in report
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("preset", ["varibad-local", "hyperx"])  # plain varibad: test_baselines_varibad.py
-def test_each_belief_preset_trains_evaluates_and_resumes(tmp_path, preset, capsys):
+def test_hyperx_preset_trains_resumes_and_anneals_over_the_budget(tmp_path, capsys):
+    """(varibad-local is trained by the sweep test, varibad in test_baselines_varibad.py)"""
+    preset = "hyperx"
     run = tmp_path / preset
     small = ["--set", "baseline.buffer_size=64", "--set", "baseline.batch_tasks=4"]
     assert cli.main(["train", "--env", "PRN", "--preset", preset, "--steps", "2400", "--logdir", str(run),
                      "--no-progress", *TINY, *small]) == 0
     assert cli.main(["train", "--logdir", str(run), "--resume", "--steps", "4800", "--no-progress"]) == 0
     config = json.loads((run / "config.json").read_text())
-    assert config["agent"] == preset.split("-")[0] and config["steps"] == 4800
+    assert config["agent"] == "hyperx" and config["steps"] == 4800
     rows = read_metrics(run)
     assert [r["step"] for r in rows if "train/episode_return" in r] == [2400, 4800]
     train_rows = [r for r in rows if "train/episode_return" in r]
     assert all(np.isfinite(v) for r in train_rows for k, v in r.items() if k.startswith("train/"))
-    if preset == "hyperx":  # the bonuses anneal over the run's budget: 2,400 steps, then 4,800 once resumed
-        assert [r["train/bonus_weight"] for r in train_rows] == [1.0, 0.5]
+    # the bonuses anneal over the run's budget: 2,400 steps, then 4,800 once resumed
+    assert [r["train/bonus_weight"] for r in train_rows] == [1.0, 0.5]
+    assert all(r["train/rnd_bonus"] > 0 and r["train/vae_bonus"] > 0 and r["train/rnd_loss"] > 0 for r in train_rows)
     final = json.loads((run / "eval_final.json").read_text())
     assert final["env_steps"] == 4800 and final["episodes"] == 10
-
-
-@pytest.mark.slow
-def test_ctrl_c_saves_latest_and_the_run_resumes(tmp_path, capsys):
-    import os
-    import signal
-    import threading
-    import time
-
-    run = tmp_path / "run"
-
-    def interrupt_after_the_first_iterations():
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and not (run / "metrics.jsonl").exists() or \
-                '"train/episode_return"' not in (run / "metrics.jsonl").read_text():
-            time.sleep(0.05)
-        os.kill(os.getpid(), signal.SIGINT)
-
-    threading.Thread(target=interrupt_after_the_first_iterations, daemon=True).start()
-    code = cli.main(["train", "--env", "PRN", "--preset", "rl2", "--steps", "2400000", "--logdir", str(run),
-                     "--no-progress", *TINY])
-    assert code == 130
-    assert "resume with:" in capsys.readouterr().err
-    from mamba_rl.checkpoint import Checkpointer
-
-    with Checkpointer(run / "checkpoints") as checkpointer:
-        saved = checkpointer.latest_step("latest")
-    assert saved >= 2400 and saved % 2400 == 0 and not list((run / "checkpoints").rglob("*tmp*"))
-    assert cli.main(["train", "--logdir", str(run), "--resume", "--steps", str(saved + 2400), "--no-progress"]) == 0
-    assert json.loads((run / "eval_final.json").read_text())["env_steps"] == saved + 2400

@@ -1,4 +1,4 @@
-"""HyperX: the RND novelty bonus, the VAE-error bonus, the anneal, training end to end."""
+"""HyperX: the RND novelty bonus, the VAE-error bonus, the anneal (trained end to end: test_baseline_runs.py)."""
 
 import jax
 import jax.numpy as jnp
@@ -7,7 +7,7 @@ import optax
 import pytest
 from flax import nnx
 
-from mamba_rl.baselines import HyperX, HyperXConfig, train_hyperx
+from mamba_rl.baselines import HyperX, HyperXConfig
 from mamba_rl.baselines.belief import BeliefConfig, BeliefModel, Transitions
 from mamba_rl.baselines.hyperx import beliefs_after, bonus_weight, decoder_error, init_rnd, rnd_update
 from mamba_rl.envs.point_robot import PointRobotNavigation
@@ -87,23 +87,4 @@ def test_hyperx_needs_the_span_of_its_anneal():
         HyperX(PointRobotNavigation(sub_episode_length=5), HyperXConfig(num_tasks=8))
 
 
-@pytest.mark.slow
-def test_hyperx_trains_on_prn_end_to_end_with_finite_metrics_and_bonuses():
-    config = HyperXConfig().replace(buffer_size=64, **SMALL_RND)
-    rows = []
-    result = train_hyperx("PRN", total_steps=9_000, seed=0, num_tasks=16, config=config, eval_episodes=20,
-                          iterations_per_call=2, log_fn=rows.append)
-    assert result.agent.config.total_steps == 9_000  # the anneal spans the budget
-    assert len(result.history) == 2
-    for row in result.history:
-        for name in ("policy_loss", "value_loss", "vae_loss", "episode_return", "rnd_bonus", "vae_bonus",
-                     "intrinsic_reward", "rnd_loss"):
-            assert np.isfinite(row[name]), (name, row)
-        assert row["rnd_bonus"] > 0 and row["vae_bonus"] > 0
-    np.testing.assert_allclose([row["bonus_weight"] for row in result.history], [1.0, 1.0 - 4_800 / 9_000],
-                               rtol=1e-6)
-    assert int(result.state.varibad.buffer.size) == 32
-    assert int(result.state.rnd_normalizer.stats.count) == 2 * 16 * 300  # both windows' bonus returns
-    assert all(np.isfinite(e["held_out_return_mean"]) for e in result.evaluations)
-    assert jax.tree_util.tree_all(jax.tree_util.tree_map(lambda x: bool(jnp.isfinite(x).all()), result.params))
-    assert set(result.params) == {"policy", "belief"}
+# HyperX trained end to end (the `hyperx` preset, resumed): tests/test_baseline_runs.py

@@ -180,7 +180,7 @@ def test_leftover_temporary_directory_does_not_hide_the_previous_checkpoint(tmp_
     (half_written / "state").mkdir(parents=True)
     (half_written / "state" / "_METADATA").write_bytes(b"{trunc")
 
-    fresh = Checkpointer(tmp_path)
+    fresh = Checkpointer(tmp_path, writer=True)  # the resumed run: it cleans up what the crash left
     restored, metadata = fresh.restore("latest", {"w": np.zeros(3)})
     np.testing.assert_array_equal(restored["w"], np.arange(3.0))
     assert metadata == {"ok": True} and fresh.latest_step("latest") == 5
@@ -189,3 +189,17 @@ def test_leftover_temporary_directory_does_not_hide_the_previous_checkpoint(tmp_
     restored, _ = Checkpointer(tmp_path).restore("latest", {"w": np.zeros(3)})
     np.testing.assert_array_equal(restored["w"], np.arange(3.0) + 1)
     assert not half_written.exists()
+
+
+def test_a_reader_leaves_a_save_in_progress_alone_and_the_writer_cleans_up_after_a_crash(tmp_path: Path) -> None:
+    Checkpointer(tmp_path, writer=True).save("latest", step=1, state=make_state(0), metadata={})
+    in_progress = tmp_path / "latest" / "1.orbax-checkpoint-tmp-1765000000000000"  # Orbax's name for one
+    (in_progress / "state").mkdir(parents=True)
+    reader = Checkpointer(tmp_path)  # e.g. `mamba-rl eval` while the run trains
+    assert reader.latest_step("latest") == 1 and reader.restore("latest", make_state(1))[1] == {}
+    reader.close()
+    assert in_progress.exists(), "a reader must not delete the writer's save in progress"
+    writer = Checkpointer(tmp_path, writer=True)  # a resumed run: what a crash left is removed
+    writer.save("latest", step=2, state=make_state(0), metadata={})
+    writer.close()
+    assert not in_progress.exists()

@@ -79,8 +79,12 @@ class Checkpointer:
     Saves are synchronous: when `save` returns, the checkpoint is on disk and restorable.
     """
 
-    def __init__(self, directory: str | Path):
+    def __init__(self, directory: str | Path, writer: bool = False):
+        """writer: this process trains the run, and removes the half-written saves a crash left behind; a reader
+        (`eval`, a sweep's status, a report, while the run may still be training elsewhere) never touches them,
+        since one may be the writer's save in progress."""
         self.directory = Path(directory).absolute()
+        self.writer = writer
         self._managers: dict[str, ocp.CheckpointManager] = {}
 
     # ---------------------------------------------------------------- managers
@@ -99,7 +103,7 @@ class Checkpointer:
                 max_to_keep=1,
                 enable_async_checkpointing=False,
                 create=True,
-                cleanup_tmp_directories=True,  # remove half-written saves left by a crash
+                cleanup_tmp_directories=self.writer,  # the writer removes half-written saves left by a crash
             )
             self._managers[name] = ocp.CheckpointManager(
                 self._name_directory(name), options=options, item_names=("state", "metadata")

@@ -243,7 +243,7 @@ class Trainer:
             print(note, file=sys.stderr)
         self.agent = DreamerAgent(config, self.env.obs_dim, self.env.action_dim, self.env.discrete,
                                   self.env.image_shape)
-        self.checkpointer = Checkpointer(self.run_dir / "checkpoints")
+        self.checkpointer = Checkpointer(self.run_dir / "checkpoints", writer=True)
         self.env_steps = 0
         self.updates = 0
         self.best_return = -math.inf

@@ -219,7 +219,7 @@ class BaselineTrainer:
                                           self.agent.initial_carry, config.eval_tasks)
         per_eval = max(1, config.eval_every // self.agent.steps_per_iteration)
         self.chunk = min(CHUNK_ITERATIONS, per_eval)
-        self.checkpointer = Checkpointer(self.run_dir / "checkpoints")
+        self.checkpointer = Checkpointer(self.run_dir / "checkpoints", writer=True)
         self.state = self.agent.init(jax.random.PRNGKey(config.seed))
         self.iterations, self.best_return, self.wall_base = 0, -math.inf, 0.0
         self.last_eval: float | None = None
