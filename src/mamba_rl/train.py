@@ -38,7 +38,8 @@ from mamba_rl.checkpoint import Checkpointer, CheckpointError
 from mamba_rl.config import Config, ConfigError
 from mamba_rl.dreamer.agent import DreamerAgent, TrainState
 from mamba_rl.dreamer.world_model import Batch
-from mamba_rl.envs.observations import Observation, from_replay_fields, take, to_replay_fields
+from mamba_rl.envs.observations import Observation, from_replay_fields, take, to_replay_fields, vector_part
+from mamba_rl.envs.vector import StepBatch
 from mamba_rl.evaluate import HELD_OUT_SEED, EvalResult, Policy, evaluate_policy, make_env, read_run_config
 from mamba_rl.logger import RunLogger
 from mamba_rl.replay import MetaEpisodeReplay
@@ -68,6 +69,25 @@ def replay_memory_note(env, capacity_steps: int) -> str | None:
 
 class TrainingDiverged(RuntimeError):
     """A loss became NaN or infinite; the last good checkpoint is left untouched."""
+
+
+def last_good_checkpoint(checkpointer: Checkpointer) -> str:
+    """Where a stopped run's last good state is, for its error message."""
+    latest = checkpointer.latest_step("latest")
+    return (f"the last good checkpoint is {checkpointer.directory / 'latest'} (env step {latest}), left as it was"
+            if latest is not None else "no checkpoint had been saved yet")
+
+
+def check_finite_step(step: StepBatch, env_id: str, env_steps: int, checkpointer: Checkpointer) -> None:
+    """TrainingDiverged when the environment returned a NaN or infinite reward or observation."""
+    for name, values in (("reward", step.reward), ("observation", vector_part(step.obs))):
+        values = np.asarray(values, np.float64).reshape(len(step.reward), -1)  # [N, ...]
+        bad = ~np.isfinite(values).all(-1)
+        if bad.any():
+            raise TrainingDiverged(
+                f"the environment {env_id} returned a non-finite {name} at env step {env_steps:,} (env "
+                f"{', '.join(map(str, np.flatnonzero(bad)[:4]))}: {values[bad][0][:6].tolist()}); stopping, nothing "
+                f"saved from it. {last_good_checkpoint(checkpointer)}; check the environment's step()")
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -401,6 +421,7 @@ class Trainer:
         """One step of the N training envs; finished meta-episodes go to the replay."""
         env = self.env
         step = env.step(actions.argmax(-1) if env.discrete else actions)
+        check_finite_step(step, self.config.env_id, self.env_steps, self.checkpointer)
         stored_actions = actions.astype(np.float32)
         for i in range(env.num_envs):
             if step.is_first[i]:
@@ -438,11 +459,9 @@ class Trainer:
         """Count an update that has been applied to `state`; stop the run if one of its losses is not finite."""
         bad = [k for k, v in metrics.items() if not np.isfinite(v)]
         if bad:
-            latest = self.checkpointer.latest_step("latest")
-            where = (f"the last good checkpoint is {self.run_dir / 'checkpoints' / 'latest'} (env step {latest})"
-                     if latest is not None else "no checkpoint had been saved yet")
             raise TrainingDiverged(f"non-finite loss at update {self.updates + 1} ({', '.join(bad)}); stopping. "
-                                   f"{where}; try a lower learning rate (model_lr / actor_lr / critic_lr)")
+                                   f"{last_good_checkpoint(self.checkpointer)}; try a lower learning rate "
+                                   f"(model_lr / actor_lr / critic_lr)")
         self.updates += 1
         for k, v in metrics.items():
             self.metric_sums[k].append(float(v))

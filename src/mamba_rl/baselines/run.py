@@ -276,6 +276,13 @@ class BaselineTrainer:
     def _record(self, metrics: dict[str, np.ndarray], count: int, seconds: float) -> None:
         """Log the chunk's iterations: a row whenever a multiple of log_every is crossed, the mean of the rows
         since the last one (every iteration when an iteration is longer than log_every)."""
+        from mamba_rl.train import TrainingDiverged, last_good_checkpoint
+
+        bad = sorted(k for k, v in metrics.items() if not np.isfinite(np.asarray(v)).all())
+        if bad:  # raised before this chunk's state is evaluated or saved
+            raise TrainingDiverged(f"non-finite {', '.join(bad)} in iterations {self.iterations - count + 1}.."
+                                   f"{self.iterations}; stopping. {last_good_checkpoint(self.checkpointer)}; try a "
+                                   f"lower learning rate (baseline.lr)")
         per = self.agent.steps_per_iteration
         for i in range(count):
             iteration = self.iterations - count + i + 1
