@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import json
 import re
 import shlex
@@ -513,10 +514,17 @@ def main(argv: list[str] | None = None) -> int:
         print(_interrupted(interrupt, args, argv), file=sys.stderr)
         return 130
     except Exception as error:
+        if isinstance(error, OSError) and error.errno in _WRITE_ERRNOS:  # a full disk, a read-only directory
+            print(f"error: cannot write {error.filename or 'the run'}: {error.strerror}; free space or fix the "
+                  f"permissions, then continue with --resume (what was saved so far is kept)", file=sys.stderr)
+            return 2
         if not isinstance(error, _user_errors()):
             raise
         print(f"error: {error}", file=sys.stderr)
         return 2
+
+
+_WRITE_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES)
 
 
 @contextlib.contextmanager
@@ -560,9 +568,10 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     looked up only in modules already imported: one that was never imported raised none (and `plot` needs no
     JAX)."""
     errors: list[type[BaseException]] = [ConfigError, FileNotFoundError, FileExistsError, IsADirectoryError,
-                                         NotADirectoryError, ValueError, TypeError]
+                                         NotADirectoryError, PermissionError, ValueError, TypeError]
     for module_name, name in (("mamba_rl.checkpoint", "CheckpointError"),
-                              ("mamba_rl.envs.registry", "UserEnvironmentError")):
+                              ("mamba_rl.envs.registry", "UserEnvironmentError"),
+                              ("mamba_rl.envs.meta", "EnvironmentFault")):
         module = sys.modules.get(module_name)
         if module is not None:
             errors.append(getattr(module, name))

@@ -148,6 +148,9 @@ def check_run_dir(run_dir: str | Path) -> None:
                 inside = "" if path == Path(run_dir) else f" (it would go inside {path})"
                 raise FileExistsError(f"--logdir {run_dir}: {path} is a file, not a directory{inside}; choose "
                                       f"another --logdir")
+            if not os.access(path, os.W_OK | os.X_OK):
+                raise PermissionError(f"--logdir {run_dir}: {path} is not writable by this user; choose another "
+                                      f"--logdir or fix its permissions")
             return
 
 

@@ -20,7 +20,8 @@ observation is then ``{"vector": [last_reward, t / H], "image": the inner image}
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+import traceback
+from typing import Any, Callable, NamedTuple
 
 import gymnasium
 import jax
@@ -156,6 +157,16 @@ def resolve_episode_lengths(env: gymnasium.Env, sub_episode_length: int | None, 
     return resolved["sub_episode_length"], resolved["num_sub_episodes"]
 
 
+class EnvironmentFault(RuntimeError):
+    """The user's environment raised, or returned something its spaces do not allow: names the env and the call."""
+
+    def __init__(self, env_name: str, call: str, error: BaseException):
+        frame = traceback.extract_tb(error.__traceback__)[-1] if error.__traceback__ else None
+        where = f" (at {frame.filename}:{frame.lineno})" if frame else ""
+        super().__init__(f"the environment {env_name}: {call} failed: {type(error).__name__}: {error}{where}; "
+                         f"fix the environment (the run's files saved so far are kept)")
+
+
 class MetaEpisode(gymnasium.Wrapper):
     """Turns a ``MetaEnv`` into meta-episodes of K sub-episodes in one task, with reward / time features.
 
@@ -225,7 +236,15 @@ class MetaEpisode(gymnasium.Wrapper):
             features = augment_observation(np.zeros(0, np.float32), last_reward, self._t, self.meta_episode_length,
                                            self.reward_in_obs, self.time_in_obs, xp=np)
             return {VECTOR_KEY: features, IMAGE_KEY: image}
-        obs = np.asarray(obs, dtype=np.float32)
+        expected = self.env.observation_space.shape
+        try:
+            obs = np.asarray(obs, dtype=np.float32)
+        except (TypeError, ValueError):
+            obs = np.asarray(None)
+        if obs.shape != expected:
+            raise EnvironmentFault(type(self.env.unwrapped).__name__, "reset() / step()", ValueError(
+                f"it returned an observation of shape {obs.shape} (or not numbers); its observation space says "
+                f"{expected}"))
         if np.isnan(obs).any():
             raise ValueError(
                 f"{type(self.env.unwrapped).__name__} returned an observation with NaN: {obs}; fix the environment"
@@ -242,6 +261,13 @@ class MetaEpisode(gymnasium.Wrapper):
             "task": self._task,
         }
 
+    def _call(self, call: str, fn: Callable, *args, **kwargs):
+        """fn(*args, **kwargs), an exception from the user's env re-raised as EnvironmentFault naming the call."""
+        try:
+            return fn(*args, **kwargs)
+        except Exception as error:
+            raise EnvironmentFault(type(self.env.unwrapped).__name__, call, error) from error
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         inner_seed = None
         if seed is not None:
@@ -251,9 +277,9 @@ class MetaEpisode(gymnasium.Wrapper):
         if options and "task" in options:
             self._task = options["task"]
         else:
-            self._task = self._sample_task(self._task_rng)
-        self._set_task(self._task)
-        obs, _ = self.env.reset(seed=inner_seed)
+            self._task = self._call("sample_task(rng)", self._sample_task, self._task_rng)
+        self._call("set_task(task)", self._set_task, self._task)
+        obs, _ = self._call("reset()", self.env.reset, seed=inner_seed)
         self._t = self._sub_episode = self._step_in_sub = 0
         self._done = False
         info = self._info(is_first=True, sub_episode_start=False)
@@ -263,8 +289,12 @@ class MetaEpisode(gymnasium.Wrapper):
     def step(self, action):
         if self._done:
             raise RuntimeError("the meta-episode is over (or never started): call reset()")
-        obs, reward, terminated, truncated, _ = self.env.step(action)
-        reward = float(reward)
+        obs, reward, terminated, truncated, _ = self._call(f"step({action!r})", self.env.step, action)
+        try:
+            reward = float(reward)
+        except (TypeError, ValueError):
+            raise EnvironmentFault(type(self.env.unwrapped).__name__, f"step({action!r})", TypeError(
+                f"its reward {reward!r} is not a number")) from None
         if np.isnan(reward):
             raise ValueError(f"{type(self.env.unwrapped).__name__} returned a NaN reward; fix the environment")
         self._t += 1
@@ -275,7 +305,7 @@ class MetaEpisode(gymnasium.Wrapper):
         final_obs = None
         if sub_episode_start:
             final_obs = self._augment(obs, reward)
-            obs, _ = self.env.reset()  # the task set at reset() is kept
+            obs, _ = self._call("reset()", self.env.reset)  # the task set at reset() is kept
             self._sub_episode += 1
             self._step_in_sub = 0
         self._done = is_last
