@@ -204,12 +204,14 @@ class BaselineTrainer:
     def __init__(self, config: Config | int | None, run_dir: str | Path, resume: bool = False,
                  progress: bool | str = True):
         """As ``train.Trainer``: with resume=True, config is None (keep the saved one) or a new step budget."""
-        from mamba_rl.train import StopSignals, _resumed_config
+        from mamba_rl.train import StopSignals, _resumed_config, check_resumable
 
         self.run_dir, self.progress = Path(run_dir), progress
         self._stop = StopSignals()  # installed while `train` runs
         if resume:
-            config = _resumed_config(read_run_config(self.run_dir), config)
+            saved = read_run_config(self.run_dir)
+            config = _resumed_config(saved, config)
+            check_resumable(self.run_dir, saved, config)  # a checkpoint there, a budget not below what was done
         elif (self.run_dir / "config.json").exists():
             raise FileExistsError(f"{self.run_dir} already holds a run; pass --resume to continue it or choose "
                                   f"another --logdir")
