@@ -76,7 +76,8 @@ def interrupt_after_the_first_iteration(run) -> None:
     def wait_and_interrupt():
         deadline = time.monotonic() + 120
         metrics = run / "metrics.jsonl"
-        while time.monotonic() < deadline and not (metrics.exists() and '"train/episode_return"' in metrics.read_text()):
+        while time.monotonic() < deadline and not (
+                metrics.exists() and '"train/episode_return"' in metrics.read_text()):
             time.sleep(0.05)
         os.kill(os.getpid(), signal.SIGINT)
 
@@ -99,7 +100,8 @@ def test_rl2_run_directory_ctrl_c_exact_resume_and_eval(tmp_path, capsys):
     assert saved in (2400, 4800, 7200) and not list((stopped / "checkpoints").rglob("*tmp*"))
     assert cli.main(["train", "--logdir", str(stopped), "--resume", "--no-progress"]) == 0
     for run in (straight, stopped):
-        assert {"config.json", "metrics.jsonl", "eval_final.json", "tb", "checkpoints"} <= {p.name for p in run.iterdir()}
+        files = {p.name for p in run.iterdir()}
+        assert {"config.json", "metrics.jsonl", "eval_final.json", "tb", "checkpoints"} <= files
     rows = read_metrics(straight)
     train_rows = [r for r in rows if "train/episode_return" in r]
     assert [r["step"] for r in train_rows] == [2400, 4800, 7200, 9600]  # one row per iteration (8 tasks x 300)
