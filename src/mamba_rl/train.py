@@ -17,6 +17,7 @@ resumed run goes on drawing new tasks; the meta-episodes that were running when 
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import dataclasses
 import json
@@ -28,7 +29,7 @@ import threading
 import time
 from collections import defaultdict, deque
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import jax
 import jax.numpy as jnp
@@ -130,6 +131,15 @@ class StopSignals:
                         f"(send it again to quit without saving)\n".encode())
         elif not self.saving:
             raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def while_saving(self) -> Iterator[None]:
+        """Inside: a checkpoint save is under way, and a stop signal waits for it to finish."""
+        self.saving = True
+        try:
+            yield
+        finally:
+            self.saving = False
 
     def check(self, *_: Any) -> None:
         """Raise _StopRequested if a signal came (also usable as an `on_progress` callback)."""
@@ -337,11 +347,8 @@ class Trainer:
                 "config": self.config.to_dict()}
 
     def save(self, name: str) -> None:
-        self._stop.saving = True  # a stop signal now waits for the save to finish
-        try:
+        with self._stop.while_saving():
             self.checkpointer.save(name, self.env_steps, self.state, self._metadata())
-        finally:
-            self._stop.saving = False
         release_freed_memory()  # what the evaluation and the checkpoint writer freed, before the next update
 
     def evaluate(self, episodes: int | None = None, seed: int = HELD_OUT_SEED) -> EvalResult:

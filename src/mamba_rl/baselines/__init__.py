@@ -12,6 +12,8 @@
 * ``held_out``: the deterministic policy on the project's fixed held-out tasks.
 * ``trainer``: ``train_rl2`` / ``train_varibad`` / ``train_hyperx``, a thin training loop with logging and
   held-out evaluation.
+* ``hyperparameters``: a config's hyperparameters by name through its nested groups (``lr`` is ``ppo.lr``).
+* ``run``: the presets ``rl2`` / ``varibad`` / ``varibad-local`` / ``hyperx``: a run directory as MAMBA's.
 """
 
 from mamba_rl.baselines.hyperx import HyperX, HyperXConfig

@@ -29,7 +29,6 @@ entropy 1e-3, 2 PPO epochs, 8 minibatches, value coefficient 0.5, rewards normal
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -38,6 +37,7 @@ import jax.numpy as jnp
 import optax
 from flax import nnx
 
+from mamba_rl.baselines.hyperparameters import replace_by_name
 from mamba_rl.baselines.ppo import (
     PPOBatch,
     PPOConfig,
@@ -66,10 +66,7 @@ class RL2Config:
 
     def replace(self, **changes: Any) -> "RL2Config":
         """A copy with fields changed; PPO fields may be given by name too (``lr=3e-4``)."""
-        ppo_fields = {f.name for f in dataclasses.fields(PPOConfig)}
-        ppo_changes = {k: changes.pop(k) for k in list(changes) if k in ppo_fields}
-        ppo = dataclasses.replace(self.ppo, **ppo_changes)
-        return dataclasses.replace(self, ppo=ppo, **changes)
+        return replace_by_name(self, **changes)
 
 
 class RL2State(NamedTuple):

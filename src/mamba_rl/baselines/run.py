@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mamba_rl.baselines.held_out import HeldOutEvaluator
+from mamba_rl.baselines.hyperparameters import field_names
 from mamba_rl.baselines.rollout import PolicyObservation, action_features
 from mamba_rl.checkpoint import Checkpointer, CheckpointError
 from mamba_rl.config import Config, ConfigError, canonical_env_key
@@ -70,25 +71,12 @@ def _agent_classes(agent: str) -> tuple[type, type]:
     raise ConfigError(f"agent={agent!r} is not a model-free baseline; choose rl2, varibad or hyperx")
 
 
-def _field_names(config: Any) -> dict[str, Any]:
-    """Every hyperparameter name a baseline config's ``replace`` takes, with its current value (nested groups
-    such as ``ppo`` and ``belief`` flattened)."""
-    names = {}
-    for f in dataclasses.fields(config):
-        value = getattr(config, f.name)
-        inner = _field_names(value) if dataclasses.is_dataclass(value) else {f.name: value}
-        if set(inner) & set(names):  # `replace` could not tell them apart
-            raise AssertionError(f"{type(config).__name__}: {sorted(set(inner) & set(names))} named twice")
-        names.update(inner)
-    return names
-
-
 def baseline_config(config: Config) -> Any:
     """The baseline's hyperparameters for this run: class defaults, family defaults, then ``config.baseline``;
     ConfigError naming the known names for an unknown one. HyperX's bonus anneal spans ``config.steps``."""
     _, config_class = _agent_classes(config.agent)
     defaults = config_class()
-    known = _field_names(defaults)
+    known = field_names(defaults)
     family = canonical_env_key(config.env_id)
     changes = {**BASELINE_ENV_DEFAULTS.get(config.agent, {}).get(family, {}), **config.baseline}
     unknown = sorted(set(changes) - set(known))
@@ -109,7 +97,7 @@ def baseline_config(config: Config) -> Any:
 def describe_baseline(config: Config) -> str:
     """Each hyperparameter of the run's baseline with its value, marked where the family or ``baseline`` set it."""
     _, config_class = _agent_classes(config.agent)
-    defaults, values = _field_names(config_class()), _field_names(baseline_config(config))
+    defaults, values = field_names(config_class()), field_names(baseline_config(config))
     return "\n".join(f"  {name} = {value!r}" + ("" if value == defaults[name] else f"   (default {defaults[name]!r})")
                      for name, value in values.items())
 
@@ -258,11 +246,8 @@ class BaselineTrainer:
         metadata = {"env_steps": self.env_steps, "iterations": self.iterations, "updates": self.iterations,
                     "wall_time": self.wall_time(), "last_eval": self.last_eval, "config": self.config.to_dict(),
                     "best_return": None if not math.isfinite(self.best_return) else self.best_return}
-        self._stop.saving = True  # a stop signal now waits for the save to finish
-        try:
+        with self._stop.while_saving():
             self.checkpointer.save(name, self.env_steps, self.state, metadata)
-        finally:
-            self._stop.saving = False
 
     def evaluate_and_checkpoint(self) -> dict[str, Any]:
         summary = self.evaluator(self.state.params).summary()

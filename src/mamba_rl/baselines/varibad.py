@@ -24,7 +24,6 @@ no state or latent normalisation for the policy (rewards are normalised); one wi
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Callable, NamedTuple, Sequence
 
@@ -43,6 +42,7 @@ from mamba_rl.baselines.belief import (
     init_buffer,
     sample_meta_episodes,
 )
+from mamba_rl.baselines.hyperparameters import replace_by_name
 from mamba_rl.baselines.ppo import (
     PPOBatch,
     PPOConfig,
@@ -71,11 +71,7 @@ class VariBADConfig:
 
     def replace(self, **changes: Any) -> "VariBADConfig":
         """A copy with fields changed; PPO and belief fields may be given by name (``lr=...``, ``kl_weight=...``)."""
-        groups = {}
-        for name, config in (("ppo", self.ppo), ("belief", self.belief)):
-            names = {f.name for f in dataclasses.fields(config)}
-            groups[name] = dataclasses.replace(config, **{k: changes.pop(k) for k in list(changes) if k in names})
-        return dataclasses.replace(self, **groups, **changes)
+        return replace_by_name(self, **changes)
 
 
 # bonus_fn(trajectory [T, N], its meta-episodes [N, H]) -> (intrinsic reward [T, N], aux): see _collect_and_update
