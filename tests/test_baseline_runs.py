@@ -42,8 +42,10 @@ def test_bad_baseline_settings_are_refused_by_name():
         make_config("mamba", "PRN", {"baseline": {"lr": 1e-3}})
     with pytest.raises(ConfigError, match="num_minibatches"):
         build_baseline(make_config("rl2", "PRN", {"baseline": {"num_tasks": 10}}))
-    with pytest.raises(ConfigError, match="no pure-JAX form"):
-        build_baseline(make_config("rl2", "mamba_rl/Reacher1-v0"))
+    with pytest.raises(ConfigError, match="image observations; the model-free baselines' policies read vectors"):
+        build_baseline(make_config("rl2", "VisualReacher"))
+    with pytest.raises(ConfigError, match="rollout_steps=7: an env without a functional form is collected in whole"):
+        build_baseline(make_config("rl2", "Reacher-1", {"baseline": {"rollout_steps": 7}}))
 
 
 def test_the_step_wise_policy_scores_what_the_jitted_evaluation_scores():
@@ -98,6 +100,8 @@ def test_rl2_run_directory_ctrl_c_exact_resume_and_eval(tmp_path, capsys):
     with Checkpointer(stopped / "checkpoints") as checkpointer:
         saved = checkpointer.latest_step("latest")
     assert saved in (2400, 4800, 7200) and not list((stopped / "checkpoints").rglob("*tmp*"))
+    with open(stopped / "metrics.jsonl", "a") as file:  # a row logged after the checkpoint by a run then killed
+        file.write(json.dumps({"step": saved + 2400, "train/policy_loss": 123.0}) + "\n")
     assert cli.main(["train", "--logdir", str(stopped), "--resume", "--no-progress"]) == 0
     for run in (straight, stopped):
         files = {p.name for p in run.iterdir()}
@@ -108,6 +112,7 @@ def test_rl2_run_directory_ctrl_c_exact_resume_and_eval(tmp_path, capsys):
     assert [r["step"] for r in rows if "eval/return_mean" in r] == [0, 2400, 4800, 7200, 9600]
     # the whole state (rollout envs, hidden states, normaliser, RNG) is in the checkpoint: the resumed run's
     # iterations after it are the uninterrupted run's
+    assert [r["step"] for r in read_metrics(stopped)] == [r["step"] for r in rows]  # the stray row is gone
     resumed = {r["step"]: r for r in read_metrics(stopped) if "train/episode_return" in r}
     for row in train_rows:
         if row["step"] > saved:

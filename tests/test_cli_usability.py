@@ -95,7 +95,8 @@ def test_every_train_help_example_parses_and_names_a_logdir():
 
 
 def _runnable(words: list[str], root: Path) -> list[str]:
-    """An example with its run directories under `root`, a tiny budget and tiny networks."""
+    """An example with its run directories under `root`, a tiny budget and tiny networks (and two of the seeds of
+    a --seeds example: its cost grows with each seed, its code path does not)."""
     out, skip = [], False
     for i, word in enumerate(words):
         if skip:
@@ -103,6 +104,9 @@ def _runnable(words: list[str], root: Path) -> list[str]:
             continue
         if word == "--steps":
             out += ["--steps", "300"]
+            skip = True
+        elif word == "--seeds":
+            out += ["--seeds", ",".join(words[i + 1].split(",")[:2])]
             skip = True
         elif word.startswith("runs/"):
             out.append(str(root / word))
@@ -126,7 +130,7 @@ def test_train_help_examples_run_as_printed(tmp_path, monkeypatch, capsys):
         assert main(argv) == 0, " ".join(argv)
         if "--help-config" not in argv:
             assert "final evaluation" in capsys.readouterr().out, " ".join(argv)
-    assert (tmp_path / "runs" / "prn4" / "seed_3" / "eval_final.json").is_file()
+    assert (tmp_path / "runs" / "prn4" / "seed_1" / "eval_final.json").is_file()
     saved = json.loads((tmp_path / "runs" / "prn-seed1" / "config.json").read_text())
     assert saved["seed"] == 1 and saved["deter"] == 32
 

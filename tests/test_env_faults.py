@@ -70,11 +70,11 @@ def test_a_full_disk_while_checkpointing_is_one_line_and_the_earlier_checkpoint_
     run = tmp_path / "run"
     real_save, saves = Checkpointer.save, []
 
-    def save_until_the_disk_is_full(self, name, step, state, metadata=None):
+    def save_until_the_disk_is_full(self, name, step, state, metadata=None, extras=None):
         saves.append(step)
         if len(saves) > 1:
             raise OSError(errno.ENOSPC, "No space left on device", str(self.directory / name))
-        real_save(self, name, step, state, metadata)
+        real_save(self, name, step, state, metadata, extras)
 
     monkeypatch.setattr(Checkpointer, "save", save_until_the_disk_is_full)
     assert main(["train", "--env", "PRN", "--logdir", str(run), *TINY]) == 2

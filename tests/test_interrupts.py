@@ -80,12 +80,12 @@ def test_sigterm_during_a_checkpoint_save_finishes_it_saves_latest_and_the_print
     run_dir = tmp_path / "run"
     real_save, saves = Checkpointer.save, []
 
-    def save_under_signals(self, name, step, state, metadata=None):
+    def save_under_signals(self, name, step, state, metadata=None, extras=None):
         saves.append(step)
         if len(saves) == 1:  # the first periodic save: two signals arrive while it is under way
             os.kill(os.getpid(), signal.SIGTERM)
             os.kill(os.getpid(), signal.SIGTERM)
-        return real_save(self, name, step, state, metadata)
+        return real_save(self, name, step, state, metadata, extras)
 
     monkeypatch.setattr(Checkpointer, "save", save_under_signals)
     argv = train_argv(run_dir)
@@ -135,11 +135,11 @@ def test_sigint_to_a_real_process_after_its_first_checkpoint(tmp_path):
 def test_sigint_stops_seeds_trained_together_each_saving_latest(tmp_path, monkeypatch, capsys):
     real_save, saves = Checkpointer.save, []
 
-    def save_under_signal(self, name, step, state, metadata=None):
+    def save_under_signal(self, name, step, state, metadata=None, extras=None):
         saves.append(step)
         if len(saves) == 1:
             os.kill(os.getpid(), signal.SIGINT)
-        return real_save(self, name, step, state, metadata)
+        return real_save(self, name, step, state, metadata, extras)
 
     monkeypatch.setattr(Checkpointer, "save", save_under_signal)
     argv = train_argv(tmp_path) + ["--seeds", "0,1"]

@@ -4,6 +4,7 @@ Layout under the checkpoint directory (usually `RUN/checkpoints`)::
 
     latest/<save_number>/state      the pytree (Orbax StandardSave)
     latest/<save_number>/metadata   JSON: {"step": ..., "metadata": {...}}
+    latest/<save_number>/extras     optional: a dict of numpy arrays restored as saved, without a template
     best/<save_number>/...
 
 Each name has its own `orbax.checkpoint.CheckpointManager` with `max_to_keep=1`. Orbax writes a new
@@ -106,7 +107,7 @@ class Checkpointer:
                 cleanup_tmp_directories=self.writer,  # the writer removes half-written saves left by a crash
             )
             self._managers[name] = ocp.CheckpointManager(
-                self._name_directory(name), options=options, item_names=("state", "metadata")
+                self._name_directory(name), options=options, item_names=("state", "metadata", "extras")
             )
         return self._managers[name]
 
@@ -155,8 +156,12 @@ class Checkpointer:
         self._check_name(name)
         return self._newest_save_number(name) is not None
 
-    def save(self, name: CheckpointName, step: int, state: Any, metadata: dict[str, Any] | None = None) -> None:
-        """Saves `state` (a pytree) and JSON `metadata` as checkpoint `name`, replacing the previous one."""
+    def save(self, name: CheckpointName, step: int, state: Any, metadata: dict[str, Any] | None = None,
+             extras: dict[str, Any] | None = None) -> None:
+        """Saves `state` (a pytree) and JSON `metadata` as checkpoint `name`, replacing the previous one.
+
+        extras: a nested dict of numpy arrays whose shapes may differ from save to save (read back by
+        `restore_extras`), written in the same atomic save."""
         self._check_name(name)
         metadata = {} if metadata is None else metadata
         # Round-trip through JSON first so a bad value fails here, before anything touches disk.
@@ -166,14 +171,10 @@ class Checkpointer:
         newest = self._newest_save_number(name)
         save_number = 0 if newest is None else newest + 1
         manager = self._manager(name)
-        saved = manager.save(
-            save_number,
-            args=ocp.args.Composite(
-                state=ocp.args.StandardSave(storable_state),
-                metadata=ocp.args.JsonSave(record),
-            ),
-            force=True,
-        )
+        items = dict(state=ocp.args.StandardSave(storable_state), metadata=ocp.args.JsonSave(record))
+        if extras is not None:
+            items["extras"] = ocp.args.StandardSave(jax.tree.map(_to_storable, extras))
+        saved = manager.save(save_number, args=ocp.args.Composite(**items), force=True)
         manager.wait_until_finished()
         if not saved:
             raise CheckpointError(f"Orbax declined to save checkpoint {name!r} in {self._name_directory(name)}")
@@ -205,6 +206,22 @@ class Checkpointer:
             self._drop_manager(name)
             raise self._corrupt_error(name, path, error) from error
         return state, record["metadata"]
+
+    def restore_extras(self, name: CheckpointName) -> dict[str, Any] | None:
+        """The `extras` saved with checkpoint `name` (numpy arrays), or None when it was saved without."""
+        self._check_name(name)
+        save_number = self._newest_save_number(name)
+        if save_number is None:
+            raise self._missing_error(name)
+        path = self._name_directory(name) / str(save_number)
+        if not (path / "extras").is_dir():
+            return None
+        try:
+            return self._manager(name).restore(
+                save_number, args=ocp.args.Composite(extras=ocp.args.StandardRestore())).extras
+        except Exception as error:  # noqa: BLE001
+            self._drop_manager(name)
+            raise self._corrupt_error(name, path, error) from error
 
     def latest_step(self, name: CheckpointName) -> int | None:
         """Training step stored with checkpoint `name`, or None when there is none."""

@@ -3,7 +3,8 @@
 Each line is `{"step": ..., "time": ..., <metric>: <value>, ...}` where `time` is wall-clock seconds since
 this logger was opened (it restarts from 0 when a run is resumed; `step` is what continues). Non-finite
 values are written as `null` (JSON has no NaN) and are not sent to TensorBoard. The file is opened for
-appending, so a resumed run adds to it and never truncates what is there.
+appending, so a resumed run adds to it; a trainer resuming from a checkpoint first cuts it back to the size it had
+when that checkpoint was saved (`cut_metrics`), so the rows logged after it are not there twice.
 
 Weights & Biases is opt-in (`wandb_project`, the `[wandb]` extra): the same scalars go to a W&B run whose id is
 kept in `wandb_id.txt`, so that a resumed run continues the same W&B run.
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 import uuid
 import warnings
@@ -59,6 +61,7 @@ class RunLogger:
         self._file = open(self.metrics_path, "a", encoding="utf-8")
         if needs_newline:  # a crash cut the last line short; keep our first line separate from it
             self._file.write("\n")
+            self._file.flush()
         self._writer = None
         if use_tensorboard:
             from tensorboardX import SummaryWriter
@@ -91,6 +94,11 @@ class RunLogger:
                     self._writer.add_scalar(key, value, global_step=int(step))
         if self._wandb_run is not None:
             self._wandb_run.log({key: value for key, value in values.items() if value is not None}, step=int(step))
+
+    @property
+    def size(self) -> int:
+        """Bytes in metrics.jsonl now (each row is flushed as it is written)."""
+        return os.fstat(self._file.fileno()).st_size
 
     def close(self) -> None:
         if not self._file.closed:
@@ -128,6 +136,26 @@ def _start_wandb(project: str, directory: Path, run_config: Mapping[str, Any] | 
                      config=dict(run_config or {}))
     id_file.write_text(run_id + "\n")
     return run
+
+
+def cut_metrics(directory: str | Path, size: int) -> None:
+    """Cut `directory/metrics.jsonl` back to its first `size` bytes, atomically (a copy renamed over it); a
+    shorter or missing file is left as it is."""
+    path = Path(directory) / METRICS_FILE
+    if not path.exists() or path.stat().st_size <= size:
+        return
+    with open(path, "rb") as file:
+        kept = file.read(size)
+    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(temporary, "wb") as file:
+            file.write(kept)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
 
 
 def read_metrics(path: str | Path) -> list[dict[str, Any]]:

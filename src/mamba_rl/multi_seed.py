@@ -97,15 +97,19 @@ class MultiSeedTrainer:
         display = _Display(self, self.progress)
         with self._stop, display:
             try:
-                while live := [i for i, t in enumerate(self.trainers) if not t.finished]:
-                    self._collect(live)
-                    self._stop.check()
+                # updates and periodic jobs first, as in `Trainer.train` (a resumed seed finishes what was owed)
+                live = [i for i, t in enumerate(self.trainers) if not t.finished]
+                while live:
                     self._train_owed(display)
                     for i in live:
                         trainer = self.trainers[i]
                         if trainer.state_needed():
                             trainer.state = _row(self.state, i)
                         trainer.periodic_jobs(display)
+                    if not (live := [i for i, t in enumerate(self.trainers) if not t.finished]):
+                        break
+                    self._collect(live)
+                    self._stop.check()
                 display.status("final evaluation")
                 summaries = []
                 for i, trainer in enumerate(self.trainers):

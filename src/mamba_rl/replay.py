@@ -61,7 +61,8 @@ class MetaEpisodeReplay:
     """Whole meta-episodes in memory (and on disk when `directory` is set), evicted oldest-first.
 
     `capacity_steps` bounds the total number of stored steps; the episode just added is never evicted,
-    even when it alone exceeds the capacity.
+    even when it alone exceeds the capacity. With `defer_deletes` set, an evicted episode's file stays on disk
+    until `delete_evicted_files` (after a checkpoint: a run resumed from the one before still finds it).
     """
 
     def __init__(self, directory: str | Path | None, capacity_steps: int = 1_000_000):
@@ -73,6 +74,8 @@ class MetaEpisodeReplay:
         self._fields: dict[str, _Field] | None = None
         self._num_steps = 0
         self._next_index = 0
+        self.defer_deletes = False
+        self._evicted_files: list[Path] = []
         if self.directory is not None:
             existing = _list_episode_files(self.directory) if self.directory.is_dir() else []
             if existing:
@@ -141,8 +144,16 @@ class MetaEpisodeReplay:
             self._num_steps -= evicted.length
             num_evicted += 1
             if self.directory is not None:
-                (self.directory / episode_file_name(evicted.index, evicted.length)).unlink(missing_ok=True)
+                self._evicted_files.append(self.directory / episode_file_name(evicted.index, evicted.length))
         del self._episodes[:num_evicted]
+        if not self.defer_deletes:
+            self.delete_evicted_files()
+
+    def delete_evicted_files(self) -> None:
+        """Delete the files of the episodes evicted so far (held back while `defer_deletes` is set)."""
+        for path in self._evicted_files:
+            path.unlink(missing_ok=True)
+        self._evicted_files = []
 
     def _validate(self, episode: Mapping[str, np.ndarray], source: str) -> tuple[Episode, int]:
         """Checks one episode against the first stored one; returns its arrays (copied) and length."""
@@ -194,25 +205,37 @@ class MetaEpisodeReplay:
     # ---------------------------------------------------------------- loading
 
     @classmethod
-    def load(cls, directory: str | Path, capacity_steps: int = 1_000_000) -> MetaEpisodeReplay:
+    def load(cls, directory: str | Path, capacity_steps: int = 1_000_000,
+             resume_at: int | None = None) -> MetaEpisodeReplay:
         """Rebuilds a replay from the episode files in `directory`, in index order; new adds continue the numbering.
 
         Only the newest episodes that fit `capacity_steps` are loaded; older files are left on disk untouched.
         Temporary files from an interrupted write are skipped with a warning.
+        resume_at: the replay's `next_index` when the checkpoint a run resumes from was saved. The files from that
+        index on are deleted (the resumed run collects those meta-episodes again, under the same indices), so are
+        temporary files, and older files beyond the capacity (evicted, their deletion held back) go at the next
+        `delete_evicted_files`.
         """
         directory = Path(directory)
         if not directory.is_dir():
             raise FileNotFoundError(f"replay directory {directory} does not exist; nothing to resume from")
         for leftover in sorted(directory.glob(f"*{_TEMP_SUFFIX}")):
             warnings.warn(f"skipping temporary replay file {leftover} (an interrupted write)", stacklevel=2)
+            if resume_at is not None:  # the writer resuming: nobody else is writing it
+                leftover.unlink()
 
         files = _list_episode_files(directory)  # [(index, length, path)] sorted by index
+        if resume_at is not None:
+            for index, _, path in files:
+                if index >= resume_at:
+                    path.unlink()
+            files = [file for file in files if file[0] < resume_at]
         # Keep the newest files that fit, by the lengths in their names (checked against the data below).
         first_kept, kept_steps = len(files), 0
         while first_kept > 0 and (kept_steps + files[first_kept - 1][1] <= capacity_steps or first_kept == len(files)):
             first_kept -= 1
             kept_steps += files[first_kept][1]
-        if first_kept > 0:
+        if first_kept > 0 and resume_at is None:
             warnings.warn(
                 f"{first_kept} older episode files in {directory} exceed capacity_steps={capacity_steps} "
                 f"and are not loaded (left on disk)",
@@ -222,6 +245,9 @@ class MetaEpisodeReplay:
         replay = cls(None, capacity_steps)
         replay.directory = directory  # set after construction: the constructor refuses non-empty directories
         replay._next_index = files[-1][0] + 1 if files else 0
+        if resume_at is not None:
+            replay._next_index = resume_at
+            replay._evicted_files = [path for _, _, path in files[:first_kept]]
         for index, length, path in files[first_kept:]:
             arrays = _read_episode_file(path)
             try:

@@ -11,8 +11,13 @@ Step counting: `env_steps` counts real environment transitions (the auto-reset s
 observation are not counted). Updates follow the reference `train_ratio` r: after S real steps the agent has
 done r * S / K updates (K sub-episodes), on top of `pretrain_updates` after the random prefill.
 
-Resume restores the agent, the replay, the counters and the training envs' random streams (`rng_state`), so a
-resumed run goes on drawing new tasks; the meta-episodes that were running when it stopped are dropped.
+Resume restores the agent state (parameters, optimisers, return normalisation, slow critic), the replay, the
+counters, the random streams (the policy's key, the replay-sampling generator, the envs' keys), the logging windows
+and the periodic clocks, and cuts metrics.jsonl back to its rows at the checkpoint. With the functional (pure-JAX)
+envs, whose state is saved whole with each `latest`, the meta-episodes under way and the policy's recurrent state
+are restored too, so a resumed run gives the same metrics, bit for bit on CPU, as the run never stopped. Gymnasium
+envs cannot be saved whole: there the meta-episodes under way at the checkpoint are dropped, the episodes finished
+after it are kept, and the envs start new meta-episodes from reseeded streams.
 """
 
 from __future__ import annotations
@@ -42,7 +47,7 @@ from mamba_rl.dreamer.world_model import Batch
 from mamba_rl.envs.observations import Observation, from_replay_fields, take, to_replay_fields, vector_part
 from mamba_rl.envs.vector import StepBatch
 from mamba_rl.evaluate import HELD_OUT_SEED, EvalResult, Policy, evaluate_policy, make_env, read_run_config
-from mamba_rl.logger import RunLogger
+from mamba_rl.logger import RunLogger, cut_metrics
 from mamba_rl.replay import MetaEpisodeReplay
 
 
@@ -222,9 +227,33 @@ class _EpisodeBuilder:
     def __init__(self, num_envs: int):
         self.rows: list[list[dict[str, np.ndarray]]] = [[] for _ in range(num_envs)]
 
+    @staticmethod
+    def first_row(obs: Observation, action_dim: int) -> dict[str, Any]:
+        return dict(**to_replay_fields(obs), action=np.zeros(action_dim, np.float32), reward=np.float32(0.0),
+                    is_first=True, is_last=False, is_terminal=False)
+
     def start(self, i: int, obs: Observation, action_dim: int) -> None:
-        self.rows[i] = [dict(**to_replay_fields(obs), action=np.zeros(action_dim, np.float32),
-                             reward=np.float32(0.0), is_first=True, is_last=False, is_terminal=False)]
+        self.rows[i] = [self.first_row(obs, action_dim)]
+
+    def snapshot(self, example_row: dict[str, Any], max_length: int) -> dict[str, np.ndarray]:
+        """The rows so far as arrays [N, max_length, ...] (zero-padded past each env's `length` int32[N])."""
+        lengths = np.array([len(rows) for rows in self.rows], np.int32)
+        arrays = {"length": lengths}
+        for key, example in example_row.items():
+            example = np.asarray(example)
+            padded = np.zeros((len(self.rows), max_length, *example.shape), example.dtype)
+            for i, rows in enumerate(self.rows):
+                for t, row in enumerate(rows):
+                    padded[i, t] = row[key]
+            arrays[key] = padded
+        return arrays
+
+    def restore(self, arrays: dict[str, np.ndarray], example_row: dict[str, Any]) -> None:
+        """The rows of a `snapshot`, as numpy scalars and arrays of the dtypes the rows had, their keys in the order
+        of `example_row` (a checkpoint gives them back sorted; the replay files keep the order)."""
+        keys = list(example_row)
+        self.rows = [[{key: arrays[key][i, t] for key in keys} for t in range(int(length))]
+                     for i, length in enumerate(arrays["length"])]
 
     def append(self, i: int, obs, action, reward, is_last, is_terminal) -> dict[str, np.ndarray] | None:
         self.rows[i].append(dict(**to_replay_fields(obs), action=action, reward=np.float32(reward), is_first=False,
@@ -286,27 +315,54 @@ class Trainer:
         self._session_start = time.time()
         self._wall_time_base = 0.0
         self._compiled: set = set()  # (function, argument shapes) already compiled by `compile_ahead`
+        self.builder: _EpisodeBuilder | None = None  # set by `start_collection`
+        self._resumed: tuple[dict, dict | None] | None = None  # (metadata, extras) of the checkpoint resumed from
         if resume:
             self._resume()
         else:
             (self.run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
             self.replay = MetaEpisodeReplay(self.run_dir / "replay", config.replay_capacity)
             self.state = self.agent.init_state()
-        # Keys and numpy generators derive from (seed, how far the run got), so a resumed run is seeded anew
-        # deterministically rather than replaying the random numbers it already used.
+        # a run that resumes exactly needs the files evicted after its checkpoint: they go after the next one
+        self.replay.defer_deletes = self.env.can_snapshot
+        # Keys and numpy generators derive from (seed, how far the run got); a resumed run continues the saved ones
+        # (a checkpoint from before they were saved is seeded anew from its counters).
         self.key = jax.random.fold_in(jax.random.PRNGKey(config.seed), self.updates)
         self.rng = np.random.default_rng([config.seed, self.updates, self.env_steps])
+        if self._resumed is not None:
+            meta, extras = self._resumed
+            if extras is not None:
+                self.key = jnp.asarray(extras["key"], jnp.uint32)
+            if meta.get("rng") is not None:
+                self.rng.bit_generator.state = meta["rng"]
         self.logger = RunLogger(self.run_dir, use_tensorboard=config.tensorboard, wandb_project=config.wandb,
                                 run_config=config.to_dict())
 
     # ----- resume -----
     def _resume(self) -> None:
-        self.state, meta = self.checkpointer.restore("latest", self.agent.init_state())
-        self.replay = MetaEpisodeReplay.load(self.run_dir / "replay", self.config.replay_capacity)
-        # Episodes finished after the checkpoint are in the replay too; count their steps.
-        later = [self.replay[i] for i, index in enumerate(self.replay.episode_indices)
-                 if index >= meta["replay_next_index"]]
-        self.env_steps = int(meta["env_steps"]) + sum(len(ep["reward"]) - 1 for ep in later)
+        """Restore the checkpoint `latest`. Where the training envs were saved whole (the functional envs), the run
+        continues exactly: the replay is cut back to the checkpoint's episodes (the envs collect the later ones
+        again), metrics.jsonl to its rows then, and `start_collection` restores the meta-episodes under way,
+        the policy state and the logging windows. Otherwise (Gymnasium envs) the episodes finished after the
+        checkpoint are kept and counted, and the meta-episodes under way are dropped (the envs start new ones)."""
+        state, meta = self.checkpointer.restore("latest", self.agent.init_state())
+        # Uncommitted arrays, as a fresh run's: the update lowers to the same program (one a cache may hold)
+        self.state = jax.tree_util.tree_map(
+            lambda x: x if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) else jnp.asarray(np.asarray(x)), state)
+        extras = self.checkpointer.restore_extras("latest")
+        self._resumed = (meta, extras)
+        if meta.get("metrics_bytes") is not None:  # the rows logged after the checkpoint are logged again
+            cut_metrics(self.run_dir, int(meta["metrics_bytes"]))
+        replay_dir, capacity = self.run_dir / "replay", self.config.replay_capacity
+        if extras is not None and "env" in extras and self.env.can_snapshot:
+            self.replay = MetaEpisodeReplay.load(replay_dir, capacity, resume_at=int(meta["replay_next_index"]))
+            self.env_steps = int(meta["env_steps"])
+        else:
+            self.replay = MetaEpisodeReplay.load(replay_dir, capacity)
+            # Episodes finished after the checkpoint are in the replay too; count their steps.
+            later = [self.replay[i] for i, index in enumerate(self.replay.episode_indices)
+                     if index >= meta["replay_next_index"]]
+            self.env_steps = int(meta["env_steps"]) + sum(len(ep["reward"]) - 1 for ep in later)
         self.updates = int(meta["updates"])
         self.best_return = float(meta["best_return"]) if meta.get("best_return") is not None else -math.inf
         self.last_eval = meta.get("last_eval")
@@ -340,15 +396,38 @@ class Trainer:
         return self._wall_time_base + time.time() - self._session_start
 
     def _metadata(self) -> dict[str, Any]:
-        return {"env_steps": self.env_steps, "updates": self.updates, "wall_time": self.wall_time(),
+        meta = {"env_steps": self.env_steps, "updates": self.updates, "wall_time": self.wall_time(),
                 "best_return": None if not math.isfinite(self.best_return) else self.best_return,
                 "last_eval": self.last_eval, "replay_next_index": self.replay.next_index,
-                "env_rng": self.env.rng_state(),
-                "config": self.config.to_dict()}
+                "env_rng": self.env.rng_state(), "rng": self.rng.bit_generator.state,
+                "metrics_bytes": self.logger.size, "config": self.config.to_dict()}
+        if self.builder is not None:
+            clocks = (self._log_clock, self._eval_clock, self._checkpoint_clock)
+            meta["collection"] = {
+                "prefilled": self.prefilled, "clocks": [clock.next for clock in clocks],
+                "metric_sums": dict(self.metric_sums), "finished_returns": self.finished_returns,
+                "recent_returns": list(self.recent_returns), "last_summary": self._last_summary}
+        return meta
+
+    def _collection_extras(self) -> dict[str, Any]:
+        """The arrays a resumed run continues from: the policy's key and, where the envs can be saved whole, their
+        state, the meta-episodes under way, the last observations and the policy's recurrent state."""
+        extras: dict[str, Any] = {"key": np.asarray(self.key)}
+        snapshot = self.env.snapshot() if self.builder is not None and self.env.can_snapshot else None
+        if snapshot is not None:
+            example_row = self.builder.first_row(take(self.obs, 0), self.env.action_dim)
+            extras.update(env=snapshot, episodes=self.builder.snapshot(example_row, self.full_length),
+                          obs=jax.tree_util.tree_map(np.asarray, self.obs), is_first=np.asarray(self.is_first),
+                          carry={str(i): np.asarray(leaf) for i, leaf in enumerate(jax.tree_util.tree_leaves(
+                              self.carry))})
+        return extras
 
     def save(self, name: str) -> None:
+        extras = self._collection_extras() if name == "latest" else None
         with self._stop.while_saving():
-            self.checkpointer.save(name, self.env_steps, self.state, self._metadata())
+            self.checkpointer.save(name, self.env_steps, self.state, self._metadata(), extras)
+        if name == "latest":
+            self.replay.delete_evicted_files()
         release_freed_memory()  # what the evaluation and the checkpoint writer freed, before the next update
 
     def evaluate(self, episodes: int | None = None, seed: int = HELD_OUT_SEED) -> EvalResult:
@@ -378,9 +457,8 @@ class Trainer:
         display = _Display(self, self.progress)
         with self._stop, display:
             try:
-                while not self.finished:
-                    self.collect(self.policy_actions())
-                    self._stop.check()
+                # updates and periodic jobs first: a run resumed from a stop between them finishes what was owed
+                while True:
                     while self.updates_owed() > 0:
                         batch, key = self._sample_batch(), self._next_key()
                         compile_ahead(self.agent.train_step, (self.state, batch, key), self._compiled, display)
@@ -390,6 +468,10 @@ class Trainer:
                         display.refresh()
                         self._stop.check()
                     self.periodic_jobs(display)
+                    if self.finished:
+                        break
+                    self.collect(self.policy_actions())
+                    self._stop.check()
                 display.status("final evaluation")
                 return self.finish()
             except _StopRequested:
@@ -402,7 +484,8 @@ class Trainer:
         return self.env_steps >= self.config.steps
 
     def start_collection(self) -> None:
-        """Reset the training envs (the meta-episodes a stopped run had under way are dropped) and the schedules."""
+        """Reset the training envs and the schedules; a resumed run restores what its checkpoint saved of them
+        (all of it where the envs can be saved whole, see `_resume`)."""
         c, env = self.config, self.env
         self.builder = _EpisodeBuilder(env.num_envs)
         self.obs = env.reset()
@@ -417,6 +500,30 @@ class Trainer:
         self._eval_clock = _Every(c.eval_every, self.env_steps)
         self._checkpoint_clock = _Every(c.checkpoint_every, self.env_steps)
         self._start_time, self._start_steps = time.time(), self.env_steps
+        if self._resumed is not None:
+            self._restore_collection(*self._resumed)
+            self._resumed = None
+
+    def _restore_collection(self, meta: dict[str, Any], extras: dict[str, Any] | None) -> None:
+        saved = meta.get("collection")
+        if saved is not None:  # a checkpoint from before these were saved starts them anew
+            self.metric_sums.update({key: list(values) for key, values in saved["metric_sums"].items()})
+            self.finished_returns = list(saved["finished_returns"])
+            self.recent_returns.extend(saved["recent_returns"])
+            self.prefilled = self.prefilled or bool(saved["prefilled"])
+            for clock, position in zip((self._log_clock, self._eval_clock, self._checkpoint_clock), saved["clocks"]):
+                clock.next = int(position)
+            last = saved["last_summary"]
+            self._last_summary = None if last is None else (int(last[0]), last[1])
+        if extras is None or "env" not in extras or not self.env.can_snapshot:
+            return
+        self.env.restore_snapshot(extras["env"])
+        self.obs = extras["obs"]
+        self.builder.restore(extras["episodes"], self.builder.first_row(take(self.obs, 0), self.env.action_dim))
+        self.is_first = np.asarray(extras["is_first"], bool)
+        leaves, treedef = jax.tree_util.tree_flatten(self.carry)
+        self.carry = jax.tree_util.tree_unflatten(
+            treedef, [jnp.asarray(extras["carry"][str(i)], leaf.dtype) for i, leaf in enumerate(leaves)])
 
     def policy_actions(self) -> np.ndarray:
         """Actions [N, A] for the current observations: uniform random during the prefill, then the actor's."""
@@ -484,10 +591,16 @@ class Trainer:
         """Log the training metrics, evaluate (and checkpoint) or only checkpoint, each when its period is up."""
         if self._log_clock.fire(self.env_steps):
             self._log_training_metrics()
-        if self.prefilled and self._eval_clock.fire(self.env_steps):
+        if self.prefilled and self._eval_clock.due(self.env_steps):
             display.status("evaluating")
-            self._evaluate_and_checkpoint()
+            due_at = self._eval_clock.next
+            self._eval_clock.fire(self.env_steps)  # before the save inside, so a resumed run does not repeat it
             self._checkpoint_clock.fire(self.env_steps)
+            try:
+                self._evaluate_and_checkpoint()
+            except _StopRequested:  # the evaluation was abandoned: the run saved now evaluates when resumed
+                self._eval_clock.next = due_at
+                raise
         elif self._checkpoint_clock.fire(self.env_steps):
             self.save("latest")
         display.refresh()
@@ -535,7 +648,8 @@ def _resumed_config(saved: Config, requested: Config | int | None) -> Config:
 
 def check_resumable(run_dir: Path, saved: Config, config: Config) -> None:
     """Before anything is built: the run has a `latest` checkpoint, and a new step budget is not below the env steps
-    saved there (the saved budget itself is kept as it is: a finished run resumed evaluates once more)."""
+    saved there (the saved budget itself is kept as it is: a finished run resumed writes its final evaluation
+    again, from the one saved)."""
     checkpointer = Checkpointer(run_dir / "checkpoints")
     try:
         done = checkpointer.latest_step("latest")

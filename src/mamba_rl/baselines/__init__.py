@@ -1,9 +1,11 @@
-"""Model-free meta-RL baselines over the functional (pure-JAX) environments: a shared recurrent PPO, RL2, VariBAD
-(and VariBAD-Local) and HyperX.
+"""Model-free meta-RL baselines: a shared recurrent PPO, RL2, VariBAD (and VariBAD-Local) and HyperX, collected
+under jit on the functional (pure-JAX) environments and on the host through Gymnasium vector envs on the others.
 
 * ``ppo``: GAE, the clipped PPO loss, reward normalisation and the minibatch update over whole meta-episodes.
 * ``recurrent_policy``: the GRU actor-critic and its action distributions.
 * ``rollout``: jitted collection over many parallel tasks (auto-reset into new tasks).
+* ``host_path``: collection through a ``VectorMetaEnv`` (whole meta-episodes per iteration, the same arrays) for
+  the envs without a functional form.
 * ``rl2``: RL2 (hyperparameters, initialisation, one compiled loop of collection + PPO update).
 * ``belief``: VariBAD's VAE (recurrent encoder, reward decoder, ELBO) and its buffer of meta-episodes; its
   ``decode_window`` makes VariBAD-Local (each belief decodes only the transitions around its own step).

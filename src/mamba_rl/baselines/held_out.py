@@ -4,6 +4,10 @@ The tasks are the ones every mamba-rl evaluation scores (``evaluate.HELD_OUT_SEE
 env's ``sample_tasks``, so they match ``evaluate.make_env(...).sample_tasks``); the result is an
 ``evaluate.EvalResult`` carrying their ``task_set_hash``. Each task runs one meta-episode with the policy's
 deterministic action; a reward counts towards the sub-episode it was earned in, as in ``run_meta_episodes``.
+
+An env without a functional form is scored by ``HostHeldOutEvaluator`` on the tasks and in the rounds of
+``evaluate.evaluate_policy`` (its env's ``sample_tasks``, batches of ``EVAL_BATCH`` envs), stepped on the host with
+the policy's deterministic step jitted and its inputs built as the host training path builds them.
 """
 
 from __future__ import annotations
@@ -14,10 +18,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mamba_rl.baselines.host_path import action_inputs, first_view, view_after
 from mamba_rl.baselines.rollout import PolicyObservation, advance, first_observation
 from mamba_rl.envs.meta import MetaEpisodeFn
-from mamba_rl.envs.vector import FunctionalVectorEnv
-from mamba_rl.evaluate import HELD_OUT_SEED, EvalResult, task_set_hash
+from mamba_rl.envs.vector import FunctionalVectorEnv, VectorMetaEnv
+from mamba_rl.evaluate import EVAL_BATCH, HELD_OUT_SEED, EvalResult, task_set_hash
 
 # deterministic_step(params, carry [N, ...], observation [N]) -> (carry, env action [N, ...])
 DeterministicStep = Callable[[Any, Any, PolicyObservation], tuple[Any, jax.Array]]
@@ -66,3 +71,57 @@ class HeldOutEvaluator:
     def __call__(self, params: Any) -> EvalResult:
         sub_returns = np.asarray(self._run(params, self._carry, self._stacked, jax.random.PRNGKey(0)), np.float64)
         return EvalResult(sub_returns.sum(-1), sub_returns, self.task_set_hash)
+
+    def close(self) -> None:
+        """Nothing to release (``HostHeldOutEvaluator``'s interface)."""
+
+
+def run_host_meta_episodes(env: VectorMetaEnv, tasks: list, step_fn: Callable, params: Any,
+                           initial_carry: Any) -> np.ndarray:
+    """One meta-episode per task (len(tasks) <= env.num_envs) with the jitted ``deterministic_step`` ``step_fn``:
+    the returns of each sub-episode, f64[len(tasks), K] (``evaluate.run_meta_episodes``'s bookkeeping)."""
+    n = len(tasks)
+    padded = [tasks[i % n] for i in range(env.num_envs)]  # repeat tasks when the last round is short
+    view = first_view(env.reset(tasks=padded), env.action_dim)
+    carry = initial_carry
+    sub = np.zeros(env.num_envs, np.int32)
+    done = np.zeros(env.num_envs, bool)
+    sub_returns = np.zeros((env.num_envs, env.num_sub_episodes))
+    while not done[:n].all():
+        carry, to_env = step_fn(params, carry, view)
+        to_env = np.asarray(to_env)
+        step = env.step(to_env)
+        live = ~done & ~step.is_first
+        np.add.at(sub_returns, (np.flatnonzero(live), sub[live]), step.reward[live])
+        done |= step.is_last
+        view = view_after(step, action_inputs(to_env, env.action_dim, env.discrete), sub)
+        sub = np.asarray(step.sub_episode, np.int32)
+    return sub_returns[:n]
+
+
+class HostHeldOutEvaluator:
+    """``evaluator(params) -> EvalResult`` on ``episodes`` fixed held-out tasks of an env without a functional form;
+    ``make_env(num_envs, seed)`` builds its vector env (made on the first call and kept)."""
+
+    def __init__(self, make_env: Callable[[int, int], VectorMetaEnv], deterministic_step: DeterministicStep,
+                 initial_carry: Callable[[int], Any], episodes: int = 100, seed: int = HELD_OUT_SEED):
+        self._make_env, self.episodes, self.seed = make_env, episodes, seed
+        self.num_envs = min(EVAL_BATCH, episodes)
+        self._carry = initial_carry(self.num_envs)
+        self._step = jax.jit(deterministic_step)
+        self._env: VectorMetaEnv | None = None
+        self.tasks: list | None = None
+
+    def __call__(self, params: Any) -> EvalResult:
+        if self._env is None:
+            self._env = self._make_env(self.num_envs, self.seed)
+            self.tasks = self._env.sample_tasks(self.episodes, self.seed)
+        rounds = [run_host_meta_episodes(self._env, self.tasks[start:start + self.num_envs], self._step, params,
+                                         self._carry) for start in range(0, self.episodes, self.num_envs)]
+        sub_returns = np.concatenate(rounds)
+        return EvalResult(sub_returns.sum(-1), sub_returns, task_set_hash(self.tasks))
+
+    def close(self) -> None:
+        if self._env is not None:
+            self._env.close()
+            self._env = None

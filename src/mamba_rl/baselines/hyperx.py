@@ -1,4 +1,4 @@
-"""HyperX (Zintgraf et al. 2021) over a functional env: VariBAD plus two exploration bonuses in the PPO reward.
+"""HyperX (Zintgraf et al. 2021): VariBAD plus two exploration bonuses in the PPO reward.
 
 The agent is ``VariBAD`` (``varibad.py``: the policy on the belief, the VAE, its buffer, PPO) with a bonus added to
 the normalised task reward before GAE. Each iteration, before any update, every transition t of the collected
@@ -40,6 +40,8 @@ bias uniform in +- 1 / sqrt(fan in)). Everything else as ``VariBAD``. The origin
   here, ``belief.py``); its RND bonus scores the hyper-state the agent is in after it.
 * The anneal spans ``total_steps`` env steps (the original's ``num_frames``): ``train_hyperx`` sets it to the
   run's budget; ``HyperX`` itself requires it.
+* On the host path, a window whose first meta-episode ended early goes on in a new task (``varibad.py``): its
+  steps there get no VAE-error bonus, and their RND bonus scores beliefs encoded across the task change.
 """
 
 from __future__ import annotations
@@ -54,8 +56,9 @@ import optax
 from flax import nnx
 
 from mamba_rl.baselines.belief import BeliefConfig, BeliefEncoder, RewardDecoder, Transitions, sample_meta_episodes
+from mamba_rl.baselines.host_path import EnvShape
 from mamba_rl.baselines.ppo import RewardNormalizer, init_reward_normalizer, normalize_rewards
-from mamba_rl.baselines.rollout import Trajectory
+from mamba_rl.baselines.rollout import EpisodeStats, Trajectory
 from mamba_rl.baselines.varibad import VariBAD, VariBADConfig, VariBADState
 from mamba_rl.envs.core import FunctionalEnv
 
@@ -192,13 +195,17 @@ class HyperXState(NamedTuple):
         """What acting needs, {"policy", "belief"} (``deterministic_step``'s params)."""
         return self.varibad.params
 
+    @property
+    def rollout(self):
+        return self.varibad.rollout
+
 
 class HyperX(VariBAD):
-    """The HyperX agent for one functional env (same interface as ``RL2`` and ``VariBAD``)."""
+    """The HyperX agent for one env (same interface as ``RL2`` and ``VariBAD``)."""
 
     config: HyperXConfig
 
-    def __init__(self, env: FunctionalEnv, config: HyperXConfig):
+    def __init__(self, env: FunctionalEnv | EnvShape, config: HyperXConfig):
         if not config.total_steps or config.total_steps <= 0:
             raise ValueError(f"total_steps={config.total_steps}: the env steps the bonus weights anneal over must be "
                              f"given (train_hyperx sets it to the training budget)")
@@ -258,11 +265,12 @@ class HyperX(VariBAD):
         (rnd_params, rnd_opt), losses = jax.lax.scan(update, (rnd_params, rnd_opt), keys)
         return rnd_params, rnd_opt, jnp.mean(losses)
 
-    def _iteration(self, state: HyperXState, _) -> tuple[HyperXState, dict[str, jax.Array]]:
+    def _learn(self, state: HyperXState, rollout, initial_hidden: jax.Array, trajectory: Trajectory,
+               last_value: jax.Array, episodes: EpisodeStats) -> tuple[HyperXState, dict[str, jax.Array]]:
         bonus_key, rnd_key, key = jax.random.split(state.varibad.key, 3)
-        varibad, metrics, (rnd_normalizer, vae_normalizer, bonus_metrics) = self._collect_and_update(
-            state.varibad._replace(key=key), lambda trajectory, transitions: self._bonus(state, trajectory,
-                                                                                         transitions, bonus_key))
+        varibad, metrics, (rnd_normalizer, vae_normalizer, bonus_metrics) = self._update_window(
+            state.varibad._replace(key=key), rollout, initial_hidden, trajectory, last_value, episodes,
+            lambda trajectory, transitions: self._bonus(state, trajectory, transitions, bonus_key))
         rnd_params, rnd_opt, rnd_loss = self._rnd_updates(state.rnd_params, state.rnd_opt, varibad.params["belief"],
                                                           varibad.buffer, rnd_key)
         next_state = HyperXState(varibad, rnd_params, rnd_opt, rnd_normalizer, vae_normalizer)

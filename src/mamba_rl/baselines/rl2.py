@@ -1,4 +1,4 @@
-"""RL2 (Duan et al. 2016) over a functional env: a GRU policy trained by recurrent PPO, one compiled loop.
+"""RL2 (Duan et al. 2016): a GRU policy trained by recurrent PPO, one compiled loop over a functional env.
 
 The policy's input at step t is (the observation, the previous action the env received, the previous reward, the
 sub-episode-start flag): the meta-episode observation already carries the last reward (``MetaEpisodeFn`` with
@@ -9,7 +9,8 @@ PPO epoch. Advantages run over the whole meta-episode: a sub-episode end is not 
 
 ``RL2.train_iterations(state, n)`` is ONE jitted ``jax.lax.scan`` over n iterations, each collecting T steps of
 N parallel tasks (T = H by default: one whole meta-episode per task, new tasks every iteration) and updating
-the policy with PPO.
+the policy with PPO. An env without a functional form (``host_path.EnvShape``) is collected on the host instead,
+whole meta-episodes per iteration (``host_path.HostIterations``), and the same update runs on it (``learn``).
 
 Hyperparameters: those of the original RL2 / VariBAD point-robot configuration (``BASELINES.md``): GRU 128,
 policy and value heads [128] (tanh), lr 7e-4, grad-norm clip 0.5, gamma 0.99, clip 0.1 (ratio and value),
@@ -37,6 +38,7 @@ import jax.numpy as jnp
 import optax
 from flax import nnx
 
+from mamba_rl.baselines.host_path import EnvShape, HostRollout
 from mamba_rl.baselines.hyperparameters import replace_by_name
 from mamba_rl.baselines.ppo import (
     PPOBatch,
@@ -50,7 +52,7 @@ from mamba_rl.baselines.ppo import (
     window_targets,
 )
 from mamba_rl.baselines.recurrent_policy import RecurrentActorCritic, env_action
-from mamba_rl.baselines.rollout import PolicyObservation, RolloutState, collect, start_rollout
+from mamba_rl.baselines.rollout import EpisodeStats, PolicyObservation, RolloutState, Trajectory, collect, start_rollout
 from mamba_rl.envs.core import FunctionalEnv
 from mamba_rl.envs.meta import MetaEpisodeFn
 
@@ -72,7 +74,7 @@ class RL2Config:
 class RL2State(NamedTuple):
     params: Any  # the actor-critic's parameters (pure dict)
     opt_state: optax.OptState
-    rollout: RolloutState
+    rollout: RolloutState | HostRollout  # the functional path's envs and hidden states, or the host path's key
     reward_normalizer: RewardNormalizer
     key: jax.Array
     iteration: jax.Array  # int32[]
@@ -85,10 +87,12 @@ def policy_input(observation: PolicyObservation) -> jax.Array:
 
 
 class RL2:
-    """The RL2 agent for one functional env: pure, jitted ``init``, ``train_iterations`` and acting functions."""
+    """The RL2 agent for one env: pure, jitted ``init``, ``train_iterations`` (a functional env), ``learn`` and
+    acting functions."""
 
-    def __init__(self, env: FunctionalEnv, config: RL2Config = RL2Config()):
+    def __init__(self, env: FunctionalEnv | EnvShape, config: RL2Config = RL2Config()):
         self.env, self.config = env, config
+        self.functional = isinstance(env, FunctionalEnv)
         self.meta_fn = MetaEpisodeFn(env, reward_in_obs=True, time_in_obs=config.time_in_obs)
         self.rollout_steps = config.rollout_steps or self.meta_fn.meta_episode_length
         check_minibatches(config.num_tasks, config.ppo)
@@ -98,6 +102,7 @@ class RL2:
         self.init = jax.jit(self._init)
         self.train_iterations = jax.jit(self._train_iterations, static_argnames=("num_iterations",),
                                         donate_argnums=(0,))
+        self.learn = jax.jit(self._learn, donate_argnums=(0,))
 
     @property
     def steps_per_iteration(self) -> int:
@@ -148,16 +153,22 @@ class RL2:
         params_key, rollout_key, key = jax.random.split(key, 3)
         params = nnx.to_pure_dict(nnx.state(self._module(nnx.Rngs(params=params_key))))
         n = self.config.num_tasks
-        rollout = start_rollout(self.meta_fn, n, rollout_key, self.initial_carry(n))
+        rollout = start_rollout(self.meta_fn, n, rollout_key, self.initial_carry(n)) if self.functional else \
+            HostRollout(rollout_key)
         return RL2State(params, self.optimizer.init(params), rollout, init_reward_normalizer(n), key,
                         jnp.array(0, jnp.int32))
 
     def _iteration(self, state: RL2State, _) -> tuple[RL2State, dict[str, jax.Array]]:
-        ppo = self.config.ppo
-        key, update_key = jax.random.split(state.key)
-        initial_hidden = state.rollout.carry  # [N, H]: before the window's first step
         rollout, trajectory, last_value, episodes = collect(self.meta_fn, self.policy_step, state.params,
                                                             state.rollout, self.rollout_steps)
+        return self._learn(state, rollout, state.rollout.carry, trajectory, last_value, episodes)
+
+    def _learn(self, state: RL2State, rollout: RolloutState | HostRollout, initial_hidden: jax.Array,
+               trajectory: Trajectory, last_value: jax.Array, episodes: EpisodeStats):
+        """The PPO update on a collected window [T, N] (either path's), ``initial_hidden`` [N, H] the hidden state
+        before its first step: (the state after it, with ``rollout``, the one after the window; metrics)."""
+        ppo = self.config.ppo
+        key, update_key = jax.random.split(state.key)
         normalizer, advantages, returns = window_targets(state.reward_normalizer, trajectory.rewards, trajectory.values,
                                                          trajectory.dones, last_value, ppo)  # [T, N]
         batch = PPOBatch(trajectory.observations, initial_hidden, trajectory.actions, trajectory.log_probs,

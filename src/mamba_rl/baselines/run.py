@@ -7,11 +7,19 @@ run's), ``checkpoints/latest`` and ``checkpoints/best`` (the whole agent state: 
 the rollout's envs and hidden states, reward normaliser, VAE buffer, RNG key), ``eval_final.json``.
 
 A baseline's hyperparameters: its class defaults (the original point-robot configuration, ``BASELINES.md``), then
-``BASELINE_ENV_DEFAULTS`` for the env family, then ``config.baseline``. Iterations run in compiled chunks of a
-fixed length (one compile); evaluations, on the fixed held-out tasks, follow each chunk that crosses a multiple of
-``eval_every`` (and run at step 0 and at the end); ``latest`` is saved at every evaluation and after each chunk
-that crosses a multiple of ``checkpoint_every``. A resumed run restores the whole state, so it continues exactly
-where its checkpoint was (the iterations after the checkpoint are redone).
+``HOST_PATH_DEFAULTS`` for an env without a functional form, then ``BASELINE_ENV_DEFAULTS`` for the env family, then
+``config.baseline``. Iterations run in compiled chunks of a fixed length (one compile); evaluations, on the fixed
+held-out tasks, follow each chunk that crosses a multiple of ``eval_every`` (and run at step 0 and at the end);
+``latest`` is saved at every evaluation and after each chunk that crosses a multiple of ``checkpoint_every``. A
+resumed run restores the whole state, so it continues exactly where its checkpoint was (the iterations after the
+checkpoint are redone).
+
+An env without a functional form (the physics envs, a user's Gymnasium env) takes the host path
+(``host_path.py``): the same agents and updates, collection through the Gymnasium vector env ``evaluate.make_env``
+builds, whole meta-episodes per iteration, one iteration per chunk, held-out evaluation on ``evaluate_policy``'s
+tasks (``HostHeldOutEvaluator``). Its checkpoints hold the agent state and, in the metadata, the training envs'
+``rng_state``: a resumed run draws new tasks where the saved stream stood (a Gymnasium env's generators are
+reseeded from it, so the tasks after a resume are not the uninterrupted run's).
 """
 
 from __future__ import annotations
@@ -28,14 +36,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mamba_rl.baselines.held_out import HeldOutEvaluator
+from mamba_rl.baselines.held_out import HeldOutEvaluator, HostHeldOutEvaluator
+from mamba_rl.baselines.host_path import EnvShape, HostIterations
 from mamba_rl.baselines.hyperparameters import field_names
 from mamba_rl.baselines.rollout import PolicyObservation, action_features
 from mamba_rl.checkpoint import Checkpointer, CheckpointError
 from mamba_rl.config import Config, ConfigError, canonical_env_key
-from mamba_rl.envs.registry import make_functional
-from mamba_rl.evaluate import HELD_OUT_SEED, EvalResult, read_run_config
-from mamba_rl.logger import RunLogger
+from mamba_rl.envs.registry import UserEnvironmentError, make_functional, make_vector
+from mamba_rl.evaluate import HELD_OUT_SEED, EvalResult, make_env, read_run_config
+from mamba_rl.logger import RunLogger, cut_metrics
 
 CHUNK_ITERATIONS = 10  # iterations per compiled call at most (fewer when evaluations are due more often)
 
@@ -43,14 +52,28 @@ CHUNK_ITERATIONS = 10  # iterations per compiled call at most (fewer when evalua
 # values of VariBAD's original config (RL2 takes its PPO part; VariBAD also its sizes and KL weight; its reward
 # decoder stays a regression head, not the original's multi-head Bernoulli over grid cells; the VAE buffer keeps
 # the point-robot 10k meta-episodes, not 100k, which would be ~1 GB in memory and in every checkpoint) and HyperX's
-# Rooms config for HyperX. PRN, PRN-Wind and Escape Room keep the point-robot values.
+# Rooms config for HyperX. PRN, PRN-Wind and Escape Room keep the point-robot values. The physics families
+# (Reacher-N, HumanoidDir) keep them too, with the host path's defaults below; HumanoidDir's meta-episodes of
+# 400 steps of 349 + 17 numbers make a VAE buffer of 200 of them ~120 MB.
 _GRID_PPO = dict(gamma=0.95, gae_lambda=0.95, clip_ratio=0.05, entropy_coef=0.01, num_minibatches=4)
 BASELINE_ENV_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
     "rl2": {"Rooms": dict(_GRID_PPO)},
     "varibad": {"Rooms": dict(_GRID_PPO, policy_units=(32,), hidden_dim=64, decoder_units=(32, 32), kl_weight=0.01,
-                              batch_tasks=25)},
+                              batch_tasks=25),
+                "HumanoidDir": dict(buffer_size=200)},
     "hyperx": {"Rooms": dict(gamma=0.98, gae_lambda=0.95, clip_ratio=0.05, entropy_coef=0.1, epochs=8,
-                             num_minibatches=4, kl_weight=0.1, latent_dim=10, rnd_weight=10.0, vae_error_weight=1.0)},
+                             num_minibatches=4, kl_weight=0.1, latent_dim=10, rnd_weight=10.0, vae_error_weight=1.0),
+               "HumanoidDir": dict(buffer_size=200)},
+}
+
+# An env without a functional form steps on the host, one Python call per env and step: the originals' 16
+# processes (one meta-episode each per iteration, 8 minibatches of 2 as their point-robot PPO), and a VAE buffer of
+# 1,000 meta-episodes (the last ~60 iterations; the point robot's 10k of Reacher's 900-step meta-episodes would be
+# ~330 MB in memory and in every checkpoint).
+HOST_PATH_DEFAULTS: dict[str, dict[str, Any]] = {
+    "rl2": dict(num_tasks=16),
+    "varibad": dict(num_tasks=16, buffer_size=1000),
+    "hyperx": dict(num_tasks=16, buffer_size=1000),
 }
 
 
@@ -78,7 +101,8 @@ def baseline_config(config: Config) -> Any:
     defaults = config_class()
     known = field_names(defaults)
     family = canonical_env_key(config.env_id)
-    changes = {**BASELINE_ENV_DEFAULTS.get(config.agent, {}).get(family, {}), **config.baseline}
+    host = HOST_PATH_DEFAULTS[config.agent] if runs_on_host(config) else {}
+    changes = {**host, **BASELINE_ENV_DEFAULTS.get(config.agent, {}).get(family, {}), **config.baseline}
     unknown = sorted(set(changes) - set(known))
     if unknown:
         raise ConfigError(f"baseline.{unknown[0]} is not a {config.agent} hyperparameter; known: "
@@ -102,18 +126,66 @@ def describe_baseline(config: Config) -> str:
                      for name, value in values.items())
 
 
+def runs_on_host(config: Config) -> bool:
+    """Whether the run's env has no functional form (the host path); False for an id or argument that
+    ``build_baseline`` will refuse."""
+    try:
+        return make_functional(config.env_id, **config.env_kwargs) is None
+    except (ValueError, TypeError, UserEnvironmentError):
+        return False
+
+
+def host_env_shape(config: Config) -> EnvShape:
+    """The sizes of an env without a functional form, from one env of it; ConfigError for image observations."""
+    probe = make_vector(config.env_id, 1, 0, reward_in_obs=False, time_in_obs=False, **config.env_kwargs)
+    try:
+        if probe.image_shape is not None:
+            raise ConfigError(f"{config.env_id} has image observations; the model-free baselines' policies read "
+                              f"vectors only: train it with a MAMBA or Dreamer preset")
+        return EnvShape.of(probe)
+    finally:
+        probe.close()
+
+
 def build_baseline(config: Config) -> Any:
-    """The baseline agent of ``config`` over the env's functional form; ConfigError for an env without one."""
+    """The baseline agent of ``config``: over the env's functional form, or over its shape (the host path)."""
     functional = make_functional(config.env_id, **config.env_kwargs)
-    if functional is None:
-        raise ConfigError(f"{config.env_id} has no pure-JAX form, and the model-free baselines run only on those "
-                          f"for now (PRN, PRN-Wind, EscapeRoom, Rooms-N); the physics envs need MAMBA or the "
-                          f"Dreamer presets")
+    env = functional if functional is not None else host_env_shape(config)
     agent_class, _ = _agent_classes(config.agent)
     try:
-        return agent_class(functional, baseline_config(config))
+        agent = agent_class(env, baseline_config(config))
+        if functional is None and agent.rollout_steps != agent.meta_fn.meta_episode_length:
+            raise ValueError(f"rollout_steps={agent.rollout_steps}: an env without a functional form is collected in "
+                             f"whole meta-episodes (rollout_steps=0)")
+        return agent
     except ValueError as error:  # e.g. num_tasks not a multiple of num_minibatches
         raise ConfigError(f"{config.agent} hyperparameters: {error}") from None
+
+
+def agent_env_config(config: Config, agent: Any) -> Config:
+    """``config`` with the observation features the baseline sees (the last reward, the time as it was told), the
+    config ``evaluate.make_env`` builds its env from."""
+    meta_fn = agent.meta_fn
+    return dataclasses.replace(config, reward_in_obs=meta_fn.reward_in_obs, time_in_obs=meta_fn.time_in_obs)
+
+
+def baseline_evaluator(config: Config, agent: Any, episodes: int, seed: int = HELD_OUT_SEED):
+    """``evaluator(params) -> EvalResult`` on the held-out tasks: one jitted rollout over a functional env, the host
+    loop over the others (``evaluate_policy``'s tasks either way); ``close()`` when done."""
+    if agent.functional:
+        return HeldOutEvaluator(agent.meta_fn, agent.deterministic_step, agent.initial_carry, episodes, seed)
+    env_config = agent_env_config(config, agent)
+    return HostHeldOutEvaluator(lambda num_envs, env_seed: make_env(env_config, num_envs, env_seed),
+                                agent.deterministic_step, agent.initial_carry, episodes, seed)
+
+
+def baseline_iterations(config: Config, agent: Any) -> Any:
+    """What runs the run's iterations, ``train_iterations(state, num_iterations)``: the agent's compiled loop over
+    a functional env, else ``HostIterations`` over ``num_tasks`` envs of ``evaluate.make_env`` (seeded by the
+    run's seed; ``close()`` it)."""
+    if agent.functional:
+        return agent
+    return HostIterations(agent, make_env(agent_env_config(config, agent), agent.config.num_tasks, config.seed))
 
 
 class BaselinePolicy:
@@ -121,17 +193,17 @@ class BaselinePolicy:
     the pictures take a policy: ``reset(n)``, ``act(obs [n, D], is_first [n]) -> env actions`` (deterministic)."""
 
     def __init__(self, config: Config, agent: Any, params: Any):
-        meta_fn = agent.meta_fn  # the observation the baseline sees: the last reward in it, the time as it was told
-        self.config = dataclasses.replace(config, reward_in_obs=meta_fn.reward_in_obs,
-                                          time_in_obs=meta_fn.time_in_obs)
+        self.config = agent_env_config(config, agent)
         self.agent, self.params = agent, params
         self._step = jax.jit(agent.deterministic_step)
         self.reset(1)
 
     def held_out_evaluation(self, episodes: int, seed: int = HELD_OUT_SEED) -> EvalResult:
-        evaluator = HeldOutEvaluator(self.agent.meta_fn, self.agent.deterministic_step, self.agent.initial_carry,
-                                     episodes, seed)
-        return evaluator(self.params)
+        evaluator = baseline_evaluator(self.config, self.agent, episodes, seed)
+        try:
+            return evaluator(self.params)
+        finally:
+            evaluator.close()
 
     def reset(self, num_envs: int) -> None:
         self.carry = self.agent.initial_carry(num_envs)
@@ -139,7 +211,8 @@ class BaselinePolicy:
         self.prev_action = jnp.zeros((num_envs, self.agent.env.action_dim), jnp.float32)
 
     def act(self, obs: np.ndarray, is_first: np.ndarray) -> np.ndarray:
-        """The sub-episode starts are every T steps: the functional envs never end a sub-episode early."""
+        """The sub-episode starts are taken to be every T steps, as on the functional envs (which never end a
+        sub-episode early); the held-out evaluation reads them from the env."""
         is_first = np.asarray(is_first, bool)
         if self.t.shape[0] != len(is_first):
             self.reset(len(is_first))
@@ -165,18 +238,24 @@ def measure_iteration(config: Config) -> dict[str, Any]:
     """What a run of ``config`` costs here, for the sweep's plan: the first iteration's call (compilation, in
     ``compile_s``) and a second one, one held-out evaluation; ``sweep.Timing``'s fields."""
     agent = build_baseline(config)
+    loop, evaluator = baseline_iterations(config, agent), baseline_evaluator(config, agent, config.eval_tasks)
     state = agent.init(jax.random.PRNGKey(0))
     times = []
-    for _ in range(2):
+    try:
+        for _ in range(2):
+            start = time.perf_counter()
+            state, metrics = loop.train_iterations(state, num_iterations=1)
+            jax.block_until_ready(metrics)
+            times.append(time.perf_counter() - start)
         start = time.perf_counter()
-        state, metrics = agent.train_iterations(state, num_iterations=1)
-        jax.block_until_ready(metrics)
-        times.append(time.perf_counter() - start)
-    evaluator = HeldOutEvaluator(agent.meta_fn, agent.deterministic_step, agent.initial_carry, config.eval_tasks)
-    start = time.perf_counter()
-    evaluator(state.params)
+        evaluator(state.params)
+        eval_s = time.perf_counter() - start
+    finally:
+        evaluator.close()
+        if loop is not agent:
+            loop.close()
     meta_fn = agent.meta_fn
-    return dict(update_s=times[1], compile_s=max(times[0] - times[1], 0.0), eval_s=time.perf_counter() - start,
+    return dict(update_s=times[1], compile_s=max(times[0] - times[1], 0.0), eval_s=eval_s,
                 iteration_steps=agent.steps_per_iteration, num_sub_episodes=meta_fn.num_sub_episodes,
                 meta_episode_length=meta_fn.meta_episode_length)
 
@@ -205,14 +284,16 @@ class BaselineTrainer:
                                   f"another --logdir")
         self.config = config
         self.agent = build_baseline(config)  # a bad hyperparameter fails here, before anything is written
-        self.evaluator = HeldOutEvaluator(self.agent.meta_fn, self.agent.deterministic_step,
-                                          self.agent.initial_carry, config.eval_tasks)
+        self.loop = baseline_iterations(config, self.agent)  # the agent itself, or the host path's envs
+        self.evaluator = baseline_evaluator(config, self.agent, config.eval_tasks)
         per_eval = max(1, config.eval_every // self.agent.steps_per_iteration)
-        self.chunk = min(CHUNK_ITERATIONS, per_eval)
+        # the host path has nothing to compile ahead: one iteration per chunk answers Ctrl-C and logs sooner
+        self.chunk = min(CHUNK_ITERATIONS, per_eval) if self.agent.functional else 1
         self.checkpointer = Checkpointer(self.run_dir / "checkpoints", writer=True)
         self.state = self.agent.init(jax.random.PRNGKey(config.seed))
         self.iterations, self.best_return, self.wall_base = 0, -math.inf, 0.0
         self.last_eval: float | None = None
+        self._pending: list[dict[str, float]] = []  # iteration rows not yet logged (log_every)
         if resume:
             self._restore()
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -220,16 +301,22 @@ class BaselineTrainer:
         self.logger = RunLogger(self.run_dir, use_tensorboard=config.tensorboard, wandb_project=config.wandb,
                                 run_config=config.to_dict())
         self._session_start = time.time()
-        self._pending: list[dict[str, float]] = []  # iteration rows not yet logged (log_every)
 
     def _restore(self) -> None:
         if not self.checkpointer.exists("latest"):
             raise CheckpointError(f"cannot resume {self.run_dir}: no 'latest' checkpoint in "
                                   f"{self.run_dir / 'checkpoints'} (start it anew in another --logdir)")
         self.state, meta = self.checkpointer.restore("latest", self.state)
+        if not self.agent.functional and meta.get("env_rng") is not None:
+            self.loop.env.set_rng_state(meta["env_rng"])  # new tasks where the saved stream stood
         self.iterations = int(meta["iterations"])
         self.best_return = -math.inf if meta.get("best_return") is None else float(meta["best_return"])
         self.last_eval, self.wall_base = meta.get("last_eval"), float(meta.get("wall_time", 0.0))
+        # the rows logged after the checkpoint are logged again (a killed run would have them twice), and the rows
+        # of the iterations since the last log line still enter its mean
+        if meta.get("metrics_bytes") is not None:
+            cut_metrics(self.run_dir, int(meta["metrics_bytes"]))
+        self._pending = list(meta.get("pending_rows", []))
 
     @property
     def env_steps(self) -> int:
@@ -245,7 +332,10 @@ class BaselineTrainer:
     def save(self, name: str) -> None:
         metadata = {"env_steps": self.env_steps, "iterations": self.iterations, "updates": self.iterations,
                     "wall_time": self.wall_time(), "last_eval": self.last_eval, "config": self.config.to_dict(),
-                    "best_return": None if not math.isfinite(self.best_return) else self.best_return}
+                    "best_return": None if not math.isfinite(self.best_return) else self.best_return,
+                    "metrics_bytes": self.logger.size, "pending_rows": self._pending}
+        if not self.agent.functional:  # between iterations: no meta-episode is under way
+            metadata["env_rng"] = self.loop.env.rng_state()
         with self._stop.while_saving():
             self.checkpointer.save(name, self.env_steps, self.state, metadata)
 
@@ -295,9 +385,10 @@ class BaselineTrainer:
                 while self.iterations < self.target_iterations:
                     self._stop.check()
                     count = min(self.chunk, self.target_iterations - self.iterations)
-                    display.status("compiling the training loop (a minute or two)" if display.first else "training")
+                    compiling = display.first and self.agent.functional
+                    display.status("compiling the training loop (a minute or two)" if compiling else "training")
                     start, before = time.perf_counter(), self.env_steps
-                    self.state, metrics = self.agent.train_iterations(self.state, num_iterations=count)
+                    self.state, metrics = self.loop.train_iterations(self.state, num_iterations=count)
                     metrics = jax.device_get(metrics)  # each [count]
                     self.iterations += count
                     self._record(metrics, count, time.perf_counter() - start)
@@ -320,6 +411,9 @@ class BaselineTrainer:
     def close(self) -> None:
         self.logger.close()
         self.checkpointer.close()
+        self.evaluator.close()
+        if self.loop is not self.agent:
+            self.loop.close()
 
 
 class _Display:

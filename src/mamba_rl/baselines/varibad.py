@@ -1,4 +1,4 @@
-"""VariBAD (Zintgraf et al. 2019) over a functional env: a belief VAE (``belief.py``) and a PPO policy on its belief.
+"""VariBAD (Zintgraf et al. 2019): a belief VAE (``belief.py``) and a PPO policy on its belief.
 
 The policy is feed-forward over (state, belief mean, belief log-variance), the state being the inner observation
 with the sub-episode-start flag; the belief comes from the VAE encoder, whose hidden state runs through the whole
@@ -7,7 +7,8 @@ per iteration, before the PPO update, and enter it as data. The VAE has its own 
 whole meta-episodes, ``updates_per_iteration`` batches after each PPO update.
 
 ``VariBAD.train_iterations(state, n)`` is one jitted ``jax.lax.scan`` over n iterations of (collect N tasks x H
-steps, add them to the buffer, PPO update, VAE updates); the interface is RL2's (``trainer.train_agent``).
+steps, add them to the buffer, PPO update, VAE updates); the interface is RL2's (``trainer.train_agent``), the host
+path for an env without a functional form too (``host_path``: the same updates, ``learn``, on windows collected there).
 VariBAD-Local (the MAMBA paper's variant that decodes only a window of transitions around each belief) is
 ``VariBADConfig().replace(decode_window=10)`` (``belief.py``); HyperX (``hyperx.py``) builds on this class.
 
@@ -19,7 +20,10 @@ Deviations: N tasks x H steps per iteration (256 x 300) instead of 16 x 200 (the
 fewer, as RL2's); minibatches over tasks (whole meta-episodes) rather than over single steps; 50 ELBO terms and
 50 decode targets subsampled per meta-episode (the HyperX point-robot values; the original VariBAD decodes all);
 no state or latent normalisation for the policy (rewards are normalised); one window per meta-episode is assumed
-(``rollout_steps`` = H; the functional envs never end a sub-episode early).
+(``rollout_steps`` = H; the functional envs never end a sub-episode early). On the host path a meta-episode can end
+before H steps (a physics env that terminates a sub-episode early); the window then goes on with a new task, which
+PPO and the policy's belief handle as a task start, but the VAE stores the window as one sequence: its transitions
+after the first meta-episode are encoded and not decoded (``first_meta_episode``).
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ from mamba_rl.baselines.belief import (
     init_buffer,
     sample_meta_episodes,
 )
+from mamba_rl.baselines.host_path import EnvShape, HostRollout
 from mamba_rl.baselines.hyperparameters import replace_by_name
 from mamba_rl.baselines.ppo import (
     PPOBatch,
@@ -55,7 +60,7 @@ from mamba_rl.baselines.ppo import (
     window_targets,
 )
 from mamba_rl.baselines.recurrent_policy import Categorical, Gaussian, MLPHead, env_action
-from mamba_rl.baselines.rollout import PolicyObservation, RolloutState, Trajectory, collect, start_rollout
+from mamba_rl.baselines.rollout import EpisodeStats, PolicyObservation, RolloutState, Trajectory, collect, start_rollout
 from mamba_rl.envs.core import FunctionalEnv
 from mamba_rl.envs.meta import MetaEpisodeFn
 
@@ -74,7 +79,7 @@ class VariBADConfig:
         return replace_by_name(self, **changes)
 
 
-# bonus_fn(trajectory [T, N], its meta-episodes [N, H]) -> (intrinsic reward [T, N], aux): see _collect_and_update
+# bonus_fn(trajectory [T, N], its meta-episodes [N, H]) -> (intrinsic reward [T, N], aux): see _update_window
 BonusFn = Callable[[Trajectory, Transitions], tuple[jax.Array, Any]]
 
 
@@ -82,11 +87,16 @@ class VariBADState(NamedTuple):
     params: dict  # {"policy": ..., "belief": ...} (pure dicts)
     policy_opt: optax.OptState
     belief_opt: optax.OptState
-    rollout: RolloutState  # its carry: the encoder's hidden state [N, H]
+    rollout: RolloutState | HostRollout  # a RolloutState's carry: the encoder's hidden state [N, H]
     reward_normalizer: RewardNormalizer
     buffer: TransitionBuffer
     key: jax.Array
     iteration: jax.Array  # int32[]
+
+
+def first_meta_episode(trajectory: Trajectory) -> jax.Array:
+    """bool[N, T]: the window's steps before its second task start (all of them when it holds one meta-episode)."""
+    return jnp.swapaxes(jnp.cumsum(trajectory.observations.task_start, axis=0) <= 1, 0, 1)
 
 
 class BeliefPolicy(nnx.Module):
@@ -112,10 +122,11 @@ class BeliefPolicy(nnx.Module):
 
 
 class VariBAD:
-    """The VariBAD agent for one functional env (same interface as ``RL2``)."""
+    """The VariBAD agent for one env (same interface as ``RL2``)."""
 
-    def __init__(self, env: FunctionalEnv, config: VariBADConfig = VariBADConfig()):
+    def __init__(self, env: FunctionalEnv | EnvShape, config: VariBADConfig = VariBADConfig()):
         self.env, self.config = env, config
+        self.functional = isinstance(env, FunctionalEnv)
         self.meta_fn = MetaEpisodeFn(env, reward_in_obs=True, time_in_obs=False)
         self.rollout_steps = self.meta_fn.meta_episode_length  # one whole meta-episode per task per window
         check_minibatches(config.num_tasks, config.ppo)
@@ -130,6 +141,7 @@ class VariBAD:
         self.init = jax.jit(self._init)
         self.train_iterations = jax.jit(self._train_iterations, static_argnames=("num_iterations",),
                                         donate_argnums=(0,))
+        self.learn = jax.jit(self._learn, donate_argnums=(0,))
 
     @property
     def steps_per_iteration(self) -> int:
@@ -207,10 +219,11 @@ class VariBAD:
         n = self.config.num_tasks
         buffer = init_buffer(self.config.belief.buffer_size, self.rollout_steps, self.env.action_dim,
                              self.state_dim)
+        rollout = start_rollout(self.meta_fn, n, rollout_key, self.initial_carry(n)) if self.functional else \
+            HostRollout(rollout_key)
         return VariBADState(params, self.policy_optimizer.init(params["policy"]),
-                            self.belief_optimizer.init(params["belief"]),
-                            start_rollout(self.meta_fn, n, rollout_key, self.initial_carry(n)),
-                            init_reward_normalizer(n), buffer, key, jnp.array(0, jnp.int32))
+                            self.belief_optimizer.init(params["belief"]), rollout, init_reward_normalizer(n), buffer,
+                            key, jnp.array(0, jnp.int32))
 
     def _belief_updates(self, belief_params, belief_opt, buffer: TransitionBuffer, key: jax.Array):
         config = self.config.belief
@@ -231,21 +244,30 @@ class VariBAD:
         return belief_params, belief_opt, jax.tree_util.tree_map(jnp.mean, metrics)
 
     def _iteration(self, state: VariBADState, _) -> tuple[VariBADState, dict[str, jax.Array]]:
-        state, metrics, _ = self._collect_and_update(state)
+        """Collect a window of the functional env, then ``_learn`` (HyperX's state reads as this one here)."""
+        rollout, trajectory, last_value, episodes = collect(self.meta_fn, self.policy_step, state.params,
+                                                            state.rollout, self.rollout_steps)
+        return self._learn(state, rollout, state.rollout.carry, trajectory, last_value, episodes)
+
+    def _learn(self, state: VariBADState, rollout: RolloutState | HostRollout, initial_hidden: jax.Array,
+               trajectory: Trajectory, last_value: jax.Array, episodes: EpisodeStats):
+        """The updates on a collected window [T, N] (either path's), ``initial_hidden`` [N, H] the encoder's state
+        before its first step: (the state after them, with ``rollout``, the one after the window; metrics)."""
+        state, metrics, _ = self._update_window(state, rollout, initial_hidden, trajectory, last_value, episodes)
         return state, metrics
 
-    def _collect_and_update(self, state: VariBADState, bonus_fn: BonusFn | None = None):
-        """One iteration: collect a window, store it, PPO update, VAE updates: ``(state, metrics, aux)``.
+    def _update_window(self, state: VariBADState, rollout: RolloutState | HostRollout, initial_hidden: jax.Array,
+                       trajectory: Trajectory, last_value: jax.Array, episodes: EpisodeStats,
+                       bonus_fn: BonusFn | None = None):
+        """One iteration's updates after its window: store it, PPO update, VAE updates: ``(state, metrics, aux)``.
 
         ``bonus_fn(trajectory, transitions) -> (bonus [T, N], aux)``, given, adds an intrinsic reward to the
         normalised task reward before GAE (HyperX); it sees the window before any update (aux is None without it).
         """
         ppo = self.config.ppo
         key, ppo_key, vae_key = jax.random.split(state.key, 3)
-        initial_hidden = state.rollout.carry
-        rollout, trajectory, last_value, episodes = collect(self.meta_fn, self.policy_step, state.params,
-                                                            state.rollout, self.rollout_steps)
         transitions = self.transitions_of(trajectory.rewards, trajectory.next_observations)  # [N, H, ...]
+        transitions = transitions._replace(decodable=transitions.decodable & first_meta_episode(trajectory))
         buffer = add_meta_episodes(state.buffer, transitions)
         bonus, aux = bonus_fn(trajectory, transitions) if bonus_fn is not None else (None, None)
         normalizer, advantages, returns = window_targets(state.reward_normalizer, trajectory.rewards, trajectory.values,

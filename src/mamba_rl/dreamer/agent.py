@@ -62,10 +62,12 @@ class DreamerAgent:
         self.image_shape = None if image_shape is None else tuple(int(n) for n in image_shape)
         self.reinforce = config.actor_grad == "reinforce" or (config.actor_grad == "auto" and discrete)
         # The graphs from abstract modules; the initial values in ONE compiled call (built eagerly, each parameter's
-        # initialiser compiles on its own: ~100 small compiles; the values are bit-identical either way).
+        # initialiser compiles on its own: ~100 small compiles; the values are bit-identical either way). The seed
+        # is an argument, not a constant, so that seeds of one config share the compiled program.
         graphs = nnx.eval_shape(lambda: self._modules(config.seed))
         self._wm_graph, self._actor_graph, self._critic_graph = (nnx.graphdef(module) for module in graphs)
-        self._initial = jax.jit(lambda: tuple(_pure(module) for module in self._modules(config.seed)))()
+        initial_values = jax.jit(lambda seed: tuple(_pure(module) for module in self._modules(seed)))
+        self._initial = initial_values(jnp.asarray(config.seed, jnp.uint32))
         self.wm_tx = _adam(config.model_lr, config.model_eps, config.model_clip)
         self.actor_tx = _adam(config.actor_lr, config.ac_eps, config.ac_clip)
         self.critic_tx = _adam(config.critic_lr, config.ac_eps, config.ac_clip)
@@ -75,8 +77,8 @@ class DreamerAgent:
         self.act_seeds = jax.jit(jax.vmap(functools.partial(self._act, explore=True)))
         self.train_step_seeds = jax.jit(self._train_step_seeds, donate_argnums=(0,))
 
-    def _modules(self, seed: int) -> tuple[WorldModel, Actor, Critic]:
-        c, rngs = self.config, nnx.Rngs(seed)
+    def _modules(self, seed: int | jax.Array) -> tuple[WorldModel, Actor, Critic]:
+        c, rngs = self.config, nnx.Rngs(jax.random.key(seed))
         feat_dim = c.stoch * c.classes + c.deter
         world_model = WorldModel(self.obs_dim, self.action_dim, c, self.image_shape, rngs=rngs)
         actor = Actor(feat_dim, self.action_dim, self.discrete, c, rngs=rngs)

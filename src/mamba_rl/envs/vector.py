@@ -51,6 +51,7 @@ class VectorMetaEnv(abc.ABC):
     meta_episode_length: int  # H = K * T
     sub_episode_length: int  # T
     num_sub_episodes: int  # K
+    can_snapshot: bool = False  # `snapshot` / `restore_snapshot` save and restore the envs whole
 
     @abc.abstractmethod
     def reset(self, tasks: Sequence[Task] | None = None) -> Observation:
@@ -76,6 +77,15 @@ class VectorMetaEnv(abc.ABC):
     def set_rng_state(self, state: dict[str, Any]) -> None:
         """Continue the streams from a `rng_state()`; takes effect at the next `reset()`, which a resumed run
         calls first, so that it draws new tasks instead of repeating the ones from the start of the run."""
+
+    def snapshot(self) -> dict[str, np.ndarray] | None:
+        """The whole state of the running meta-episodes as numpy arrays, for `restore_snapshot` to continue them
+        exactly; None where it cannot be read back (a Gymnasium env's internals) or before the first reset."""
+        return None
+
+    def restore_snapshot(self, snapshot: dict[str, np.ndarray]) -> None:
+        """Continue from a `snapshot()`: the next `step` is the one that would have followed it."""
+        raise NotImplementedError(f"{type(self).__name__} cannot restore a snapshot")
 
     def close(self) -> None:
         """Release resources (no-op unless an implementation holds any)."""
@@ -181,6 +191,8 @@ class FunctionalVectorEnv(VectorMetaEnv):
     per-leaf dispatch costs would otherwise dominate at small N.
     """
 
+    can_snapshot = True
+
     def __init__(self, meta_fn: MetaEpisodeFn, num_envs: int, seed: int):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
@@ -200,6 +212,7 @@ class FunctionalVectorEnv(VectorMetaEnv):
         self._packer: _TreePacker | None = None
         self._step_fn: Callable | None = None
         self._buffer: jax.Array | None = None  # uint32[total]: the packed _Carry
+        self._queue_size = 1  # task-queue entries of the compiled functions in use
 
     # -- pure parts ---------------------------------------------------------------------------
 
@@ -308,6 +321,7 @@ class FunctionalVectorEnv(VectorMetaEnv):
             queue, queue_len, use_given = (_stack_tasks(rest) if rest else _head(given)), len(rest), True
         queue_size = jax.tree_util.tree_leaves(queue)[0].shape[0]
         self._packer, reset_fn, self._step_fn = self._functions(queue_size)
+        self._queue_size = queue_size
         self._buffer, obs = reset_fn(key_data, given, jnp.array(use_given), queue, jnp.array(queue_len, jnp.int32))
         return np.asarray(obs)
 
@@ -348,6 +362,23 @@ class FunctionalVectorEnv(VectorMetaEnv):
             raise RuntimeError("call reset() first")
         return _unstack_tasks(self._packer.unpack(self._buffer).meta_state.task, self.num_envs)
 
+    def snapshot(self) -> dict[str, np.ndarray] | None:
+        """The packed carry (keys, meta-episode states, task queue) and the queue size it was compiled for."""
+        if self._buffer is None:
+            return None
+        # a copy: the next step donates the device buffer a view would point into
+        return {"buffer": np.array(self._buffer, copy=True), "queue_size": np.asarray(self._queue_size, np.int64)}
+
+    def restore_snapshot(self, snapshot: dict[str, np.ndarray]) -> None:
+        queue_size = int(snapshot["queue_size"])
+        packer, _, step_fn = self._functions(queue_size)
+        buffer = np.asarray(snapshot["buffer"], np.uint32)
+        if buffer.shape != (sum(packer.sizes),):
+            raise ValueError(f"saved env state has {buffer.size} words, this vector env needs {sum(packer.sizes)} "
+                             f"(was num_envs or the env changed?)")
+        self._packer, self._step_fn, self._queue_size = packer, step_fn, queue_size
+        self._buffer = jnp.asarray(buffer)
+
 
 def _spawn_seeds(entropy, n: int) -> list[int]:
     return [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(entropy).spawn(n)]
@@ -369,6 +400,8 @@ class GymnasiumVectorEnv(VectorMetaEnv):
 
     Seeding: ``seed`` is split into one seed per env, used at that env's first reset; its task sampler and
     the inner env then continue their own streams, so the same seed gives the same tasks and trajectories.
+    There is no `snapshot`: a Gymnasium env's state cannot be read back in general, so a resumed run starts new
+    meta-episodes from reseeded envs (`set_rng_state`) instead of continuing the ones under way.
     """
 
     def __init__(
