@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from mamba_rl.atomic_file import write_atomically
+
 METRICS_FILE = "metrics.jsonl"
 TENSORBOARD_DIR = "tb"
 WANDB_ID_FILE = "wandb_id.txt"
@@ -146,16 +148,7 @@ def cut_metrics(directory: str | Path, size: int) -> None:
         return
     with open(path, "rb") as file:
         kept = file.read(size)
-    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(temporary, "wb") as file:
-            file.write(kept)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        temporary.unlink(missing_ok=True)
-        raise
+    write_atomically(path, lambda file: file.write(kept))
 
 
 def read_metrics(path: str | Path) -> list[dict[str, Any]]:

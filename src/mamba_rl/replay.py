@@ -17,7 +17,6 @@ Both pad short episodes with zeros at the end and add `mask f32[B, length]` (1 v
 
 from __future__ import annotations
 
-import os
 import re
 import warnings
 import zipfile
@@ -26,6 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from mamba_rl.atomic_file import write_atomically
 
 MASK_KEY = "mask"
 _EPISODE_FILE = re.compile(r"^(?P<index>\d{8,})-(?P<length>\d+)\.npz$")
@@ -330,18 +331,9 @@ def _list_episode_files(directory: Path) -> list[tuple[int, int, Path]]:
 
 
 def _write_episode_atomically(path: Path, arrays: Episode) -> None:
-    temporary = path.with_name(f".{path.name}.{os.getpid()}{_TEMP_SUFFIX}")
-    try:
-        with open(temporary, "wb") as file:
-            # uint8 images compress well (large flat areas) and dominate an image env's episode; vectors do not
-            save = np.savez_compressed if any(a.dtype == np.uint8 for a in arrays.values()) else np.savez
-            save(file, **arrays)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        temporary.unlink(missing_ok=True)
-        raise
+    # uint8 images compress well (large flat areas) and dominate an image env's episode; vectors do not
+    save = np.savez_compressed if any(a.dtype == np.uint8 for a in arrays.values()) else np.savez
+    write_atomically(path, lambda file: save(file, **arrays))  # its temporary file ends in _TEMP_SUFFIX
 
 
 def _read_episode_file(path: Path) -> Episode:

@@ -56,6 +56,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+from mamba_rl.atomic_file import write_atomically
 from mamba_rl.config import PRESETS, Config, ConfigError, make_config, parse_overrides
 
 PLAN_FILE = "sweep_plan.json"
@@ -371,9 +372,7 @@ def print_plan(runs: list[PlannedRun], backend: str, workers: int, console) -> N
 def write_json(path: Path, data: dict[str, Any]) -> None:
     """Write through a temporary file, so that a reader never sees half a file."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(path.name + ".tmp")
-    temporary.write_text(json.dumps(data, indent=2))
-    os.replace(temporary, path)
+    write_atomically(path, lambda file: file.write(json.dumps(data, indent=2).encode()))
 
 
 def _now() -> str:
