@@ -1,7 +1,8 @@
 """`mamba-rl evaluate-sweep DIR`: score every run of a sweep on the frozen held-out task set.
 
-The runs are those of DIR/sweep_plan.json when it is there (the last sweep started in DIR), else every
-DIR/<env>/<preset>/seed_<n> holding a config.json; DIR may also be one run directory. Each run's `best` and
+The runs are those of DIR/sweep_plan.json (the last sweep started in DIR, in its order, including runs not
+started yet) followed by every other DIR/<env>/<preset>/seed_<n> holding a config.json (runs of earlier sweeps
+into the same DIR); DIR may also be one run directory. Each run's `best` and
 `latest` checkpoints (`--checkpoints`) are evaluated with `evaluate.evaluate_policy` on `--episodes` tasks drawn
 from `HELD_OUT_SEED`, recording every meta-episode's total and per-sub-episode returns. A run with no checkpoint
 yet, or one that cannot be evaluated, is skipped with its reason.
@@ -127,12 +128,12 @@ def find_runs(directory: Path) -> list[Path]:
         raise FileNotFoundError(f"{directory}: no such directory")
     if (directory / "config.json").is_file():
         return [directory]
-    plan = _read_json(directory / PLAN_FILE)
-    if plan is not None and plan.get("runs"):
-        # the last three parts (<env>/<preset>/seed_<n>), so that a moved sweep directory is still found
-        runs = [directory.joinpath(*Path(row["run_dir"]).parts[-3:]) for row in plan["runs"]]
-    else:
-        runs = sorted(path.parent for path in directory.glob("*/*/seed_*/config.json"))
+    plan = _read_json(directory / PLAN_FILE) or {}
+    # the last three parts (<env>/<preset>/seed_<n>), so that a moved sweep directory is still found
+    planned = [directory.joinpath(*Path(row["run_dir"]).parts[-3:]) for row in plan.get("runs", [])]
+    # and the runs of earlier sweeps into the same DIR (each sweep rewrites the plan with its own runs only)
+    started = sorted(path.parent for path in directory.glob("*/*/seed_*/config.json"))
+    runs = planned + [run for run in started if run not in planned]
     if not runs:
         raise FileNotFoundError(f"{directory} holds no runs: expected {PLAN_FILE}, <env>/<preset>/seed_<n>/"
                                 f"config.json (a `mamba-rl sweep` directory) or config.json (a run directory)")
