@@ -16,7 +16,8 @@ import pytest
 from mamba_rl.cli import main
 from mamba_rl.config import make_config, parse_overrides
 from mamba_rl.evaluate import HELD_OUT_SEED, make_env, task_set_hash
-from mamba_rl.sweep_eval import CONVERGENCE, group_runs, is_reusable, read_curve, steps_to_convergence, trailing_mean
+from mamba_rl.sweep_eval import (CONVERGENCE, find_runs, group_runs, is_reusable, read_curve, steps_to_convergence,
+                                 trailing_mean)
 from test_cli import TINY_SETTINGS
 from test_sweep import SEEDS, file_times, read, run_dir, sweep_command, sweep_env  # noqa: F401 - a fixture
 
@@ -311,6 +312,20 @@ def test_runs_are_found_without_a_plan_and_one_with_no_checkpoint_is_skipped(eva
     assert group["seeds"] == SEEDS, "the skipped run is not averaged"
     assert not (started / "eval_sweep.json").exists()
     assert "PRN/mamba/seed_2: skipped: no checkpoint" in capsys.readouterr().out
+
+
+def test_runs_of_an_earlier_sweep_into_the_same_dir_are_found_after_the_plans(tmp_path):
+    out = tmp_path / "sweep"
+    for env, preset, seed in (("PRN", "mamba", 0), ("PRN", "mamba", 1), ("Rooms-3", "dreamer-tune", 0)):
+        (out / env / preset / f"seed_{seed}").mkdir(parents=True)
+        (out / env / preset / f"seed_{seed}" / "config.json").write_text("{}")
+    # the last sweep into OUT planned Rooms-3 seeds 0 and 1 (seed 1 not started); PRN came from an earlier one
+    plan = {"runs": [{"run_dir": str(tmp_path / "moved" / "Rooms-3" / "dreamer-tune" / f"seed_{seed}")}
+                     for seed in (0, 1)]}
+    (out / "sweep_plan.json").write_text(json.dumps(plan))
+    found = [str(path.relative_to(out)) for path in find_runs(out)]
+    assert found == ["Rooms-3/dreamer-tune/seed_0", "Rooms-3/dreamer-tune/seed_1", "PRN/mamba/seed_0",
+                     "PRN/mamba/seed_1"]
 
 
 @pytest.mark.slow
