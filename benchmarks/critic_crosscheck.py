@@ -23,7 +23,8 @@ import numpy as np
 
 from mamba_rl.dreamer.dists import twohot_bins
 from mamba_rl.dreamer.rssm import features
-from mamba_rl.evaluate import Policy, load_policy, make_env
+from mamba_rl.evaluate import Policy, load_policy
+from mamba_rl.run_setup import make_env
 
 sys.path.insert(0, str(Path(__file__).parent))
 from learning_diagnostics import emit, two_hot_mean  # noqa: E402
@@ -39,7 +40,7 @@ def rollout(policy: Policy, tasks: int, seed: int) -> dict[str, np.ndarray]:
     policy.reset(tasks)
     rows = []
     while True:
-        actions, policy.carry = policy.step(policy.carry, obs, is_first)
+        actions, policy.carry = policy.act_with_carry(policy.carry, obs, is_first)
         step = env.step(actions)
         rows.append((np.asarray(obs), np.asarray(actions), is_first.copy(), np.asarray(step.reward)))
         obs, is_first = step.obs, step.is_first

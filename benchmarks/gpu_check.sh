@@ -32,7 +32,7 @@ fi
 
 # the pure-function tests of the agent: distributions, RSSM / world model, actor-critic, reference parity
 timeout 180 "$PYTHON" -m pytest -q -x -p no:cacheprovider tests/test_dists.py tests/test_world_model.py \
-    tests/test_behavior.py tests/test_reference_parity.py 2>&1 | tee "$OUT/tests.log"
+    tests/test_actor_critic.py tests/test_reference_parity.py 2>&1 | tee "$OUT/tests.log"
 tests_rc=${PIPESTATUS[0]}
 
 timeout 200 "$PYTHON" -m mamba_rl.cli bench --output "$OUT" --repeats 10 --seeds 1,4 2>&1 | tail -n 20

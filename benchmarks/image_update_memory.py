@@ -22,7 +22,7 @@ import numpy as np
 from mamba_rl.config import make_config, parse_overrides
 from mamba_rl.dreamer.agent import DreamerAgent
 from mamba_rl.dreamer.world_model import Batch
-from mamba_rl.evaluate import make_env
+from mamba_rl.run_setup import make_env
 
 
 def image_batch(env, batch_size: int, length: int) -> Batch:

@@ -175,7 +175,7 @@ def check_checkpoint(run_dir: Path) -> dict[str, Any]:
     """`latest` restores (state onto the agent's template, extras, metadata) and its step is the state's."""
     from mamba_rl.checkpoint import Checkpointer
     from mamba_rl.dreamer.agent import DreamerAgent
-    from mamba_rl.evaluate import make_env, read_run_config
+    from mamba_rl.run_setup import make_env, read_run_config
 
     config = read_run_config(run_dir)
     env = make_env(config, config.num_envs, config.seed)

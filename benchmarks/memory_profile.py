@@ -83,7 +83,7 @@ def main() -> None:
     overrides = {"steps": args.steps, "eval_every": 5000, "checkpoint_every": 2500, "log_every": 2500,
                  **parse_overrides(args.set)}
     config = make_config(args.preset, args.env, overrides)
-    trainer = TRAINER = train_module.Trainer(config, Path(tempfile.mkdtemp()) / "run", progress=False)
+    trainer = TRAINER = train_module.Trainer.new(config, Path(tempfile.mkdtemp()) / "run", progress=False)
     record("trainer built", 0)
     try:
         trainer.train()

@@ -27,10 +27,10 @@ import numpy as np
 from mamba_rl.bench import _random_batch
 from mamba_rl.config import make_config, parse_overrides
 from mamba_rl.dreamer.agent import DreamerAgent
-from mamba_rl.dreamer.behavior import actor_loss, critic_loss
+from mamba_rl.dreamer.actor_critic import actor_loss, critic_loss
 from mamba_rl.dreamer.rssm import LatentState
 from mamba_rl.dreamer.world_model import gather_time, sample_indices, world_model_loss
-from mamba_rl.evaluate import make_env
+from mamba_rl.run_setup import make_env
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

@@ -87,7 +87,8 @@ RUNTIME_CHANGES = [
 EVAL_TASKS_SNIPPET = f"""
 import json
 from mamba_rl.config import make_config
-from mamba_rl.evaluate import HELD_OUT_SEED, make_env
+from mamba_rl.evaluate import HELD_OUT_SEED
+from mamba_rl.run_setup import make_env
 cfg = make_config('mamba', 'PRN')
 env = make_env(cfg, {NUM_EVAL_TASKS}, HELD_OUT_SEED)
 tasks = env.sample_tasks({NUM_EVAL_TASKS}, HELD_OUT_SEED)

@@ -56,7 +56,7 @@ def add_curve(out: Path, name: str, rows: list[dict]) -> None:
 def collect(episodes: int, seed: int) -> dict[str, np.ndarray]:
     """`episodes` whole meta-episodes with uniform random actions -> arrays [N, T, ...]."""
     from mamba_rl.config import make_config
-    from mamba_rl.evaluate import make_env
+    from mamba_rl.run_setup import make_env
 
     config = make_config("mamba", "PRN")
     env = make_env(config, 50, seed)

@@ -13,7 +13,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import mamba_rl.envs  # noqa: F401  (registers the ids)
-from mamba_rl.envs.core import GymnasiumFace
+from mamba_rl.envs.core import GymnasiumAdapter
 from mamba_rl.envs.meta import MetaEpisodeFn
 from mamba_rl.envs.vector import FunctionalVectorEnv
 
@@ -21,7 +21,7 @@ KEY = jax.random.key(0)
 
 
 def assert_face_matches_functional(env, num_steps, sample_action, start_state=None, step_key=None, key=KEY):
-    """Step ``GymnasiumFace(env)`` and ``env`` side by side on ``num_steps`` random actions and compare them.
+    """Step ``GymnasiumAdapter(env)`` and ``env`` side by side on ``num_steps`` random actions and compare them.
 
     The face gets a task sampled from ``np.random.default_rng(1)`` and is reset with seed 0; that same
     Generator then draws every action as ``sample_action(rng)``. The functional env starts from
@@ -30,7 +30,7 @@ def assert_face_matches_functional(env, num_steps, sample_action, start_state=No
     ``step_key(face)``, taken before the face steps (default: ``key``). Every step the observations and
     rewards agree (1e-6), nothing terminates, and only step ``num_steps - 1`` is truncated.
     """
-    face = GymnasiumFace(env)
+    face = GymnasiumAdapter(env)
     rng = np.random.default_rng(1)
     task = face.sample_task(rng)
     face.set_task(task)

@@ -188,7 +188,7 @@ def test_rl2_on_reacher_trains_checkpoints_resumes_and_evaluates(tmp_path, capsy
     _check_run(run, [120, 240], "rl2")
     from mamba_rl.checkpoint import Checkpointer
     from mamba_rl.baselines.run import build_baseline
-    from mamba_rl.evaluate import read_run_config
+    from mamba_rl.run_setup import read_run_config
 
     with Checkpointer(run / "checkpoints") as checkpointer:
         agent = build_baseline(read_run_config(run))

@@ -14,7 +14,8 @@ from mamba_rl.baselines.rollout import PolicyObservation, action_features
 from mamba_rl.config import Config
 from mamba_rl.envs.core import FunctionalEnv
 from mamba_rl.envs.rooms import Rooms
-from mamba_rl.evaluate import HELD_OUT_SEED, make_env, run_meta_episodes, task_set_hash
+from mamba_rl.evaluate import HELD_OUT_SEED, run_meta_episodes, task_set_hash
+from mamba_rl.run_setup import make_env
 
 
 @pytest.mark.slow

@@ -240,11 +240,11 @@ def test_summary_title_keeps_its_brackets(capsys):
 _USER_ENV_SOURCE = '''
 import gymnasium
 from mamba_rl.envs.point_robot import PointRobotNavigation
-from mamba_rl.envs.core import GymnasiumFace
+from mamba_rl.envs.core import GymnasiumAdapter
 
 
 def make(**kwargs):
-    return GymnasiumFace(PointRobotNavigation(**kwargs))
+    return GymnasiumAdapter(PointRobotNavigation(**kwargs))
 
 
 gymnasium.register(id="{env_name}", entry_point=make)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mamba_rl.cli import main
-from mamba_rl.envs.core import GymnasiumFace
+from mamba_rl.envs.core import GymnasiumAdapter
 from mamba_rl.envs.point_robot import PointRobotNavigation
 
 TINY = ["--set", "env_kwargs.sub_episode_length=5", "--set", "env_kwargs.num_sub_episodes=2", "--set", "num_envs=2",
@@ -19,7 +19,7 @@ TINY = ["--set", "env_kwargs.sub_episode_length=5", "--set", "env_kwargs.num_sub
         "--steps", "100000", "--no-progress"]  # the random prefill outlasts each test: no update compiles
 
 
-class FaultyEnv(GymnasiumFace):
+class FaultyEnv(GymnasiumAdapter):
     """PRN, going wrong at its 30th step: raising, or returning an observation of the wrong shape."""
 
     def __init__(self, fault: str = "raise", **kwargs):

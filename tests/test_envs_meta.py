@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from mamba_rl.envs import list_envs, make_functional, make_vector
-from mamba_rl.envs.core import FunctionalEnv, GymnasiumFace, MetaEnv, check_meta_env
+from mamba_rl.envs.core import FunctionalEnv, GymnasiumAdapter, MetaEnv, check_meta_env
 from mamba_rl.envs.meta import MetaEpisode, MetaEpisodeFn
 from mamba_rl.envs.point_robot import PointRobotNavigation, PointRobotTask
 from mamba_rl.envs.vector import FunctionalVectorEnv, GymnasiumVectorEnv
@@ -90,7 +90,7 @@ def test_inner_termination_ends_the_sub_episode_in_both_versions():
     env = CountToThree()
     _, _, lasts, starts = run_functional(MetaEpisodeFn(env), env.sample_task(KEY), [jnp.zeros(1)] * 6)
     assert np.flatnonzero(starts).tolist() == [2] and np.flatnonzero(lasts).tolist() == [5]
-    wrapped = MetaEpisode(GymnasiumFace(env))
+    wrapped = MetaEpisode(GymnasiumAdapter(env))
     wrapped.reset(seed=0)
     outcomes = [wrapped.step(np.zeros(1, np.float32)) for _ in range(6)]
     assert [o[4]["sub_episode_start"] for o in outcomes] == starts.tolist()
@@ -102,7 +102,7 @@ def test_inner_termination_ends_the_sub_episode_in_both_versions():
 
 def test_gymnasium_wrapper_agrees_with_the_functional_meta_episode_on_prn():
     env = PointRobotNavigation(sub_episode_length=T, num_sub_episodes=K)
-    wrapped = MetaEpisode(GymnasiumFace(env))
+    wrapped = MetaEpisode(GymnasiumAdapter(env))
     assert wrapped.observation_space.shape == (4,) and wrapped.observation_space.dtype == np.float32
     task = wrapped.sample_task(np.random.default_rng(5))
     actions = np.random.default_rng(6).uniform(-1.5, 1.5, size=(H, 2)).astype(np.float32)
@@ -130,7 +130,7 @@ def test_gymnasium_wrapper_agrees_with_the_functional_meta_episode_on_prn():
 
 def test_meta_episode_reset_samples_new_tasks_reproducibly():
     def goals(seed):
-        wrapped = MetaEpisode(GymnasiumFace(PointRobotNavigation()))
+        wrapped = MetaEpisode(GymnasiumAdapter(PointRobotNavigation()))
         first = wrapped.reset(seed=seed)[1]["task"].goal
         return first, wrapped.reset()[1]["task"].goal
 
@@ -226,7 +226,7 @@ def test_user_env_missing_set_task_gets_a_clear_error():
     with pytest.raises(TypeError, match="not a MetaEnv"):
         check_meta_env(BanditWithoutSetTask())
     assert not isinstance(BanditWithoutSetTask(), MetaEnv)
-    assert isinstance(TwoArmedBandit(), MetaEnv) and isinstance(GymnasiumFace(PointRobotNavigation()), MetaEnv)
+    assert isinstance(TwoArmedBandit(), MetaEnv) and isinstance(GymnasiumAdapter(PointRobotNavigation()), MetaEnv)
     check_meta_env(gymnasium.make("test_user/Bandit-v0"))  # found through Gymnasium's wrappers
 
 

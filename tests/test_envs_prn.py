@@ -14,7 +14,7 @@ from env_checks import (
     held_out_tasks,
     mean_meta_episode_return,
 )
-from mamba_rl.envs.core import GymnasiumFace
+from mamba_rl.envs.core import GymnasiumAdapter
 from mamba_rl.envs.point_robot import (
     PointRobotNavigation,
     PointRobotState,
@@ -82,7 +82,7 @@ def test_gymnasium_face_agrees_with_the_functional_env_step_for_step():
 
 
 def test_gymnasium_face_rejects_bad_actions():
-    face = GymnasiumFace(PointRobotNavigation())
+    face = GymnasiumAdapter(PointRobotNavigation())
     face.reset(seed=0)
     with pytest.raises(ValueError, match="shape"):
         face.step(np.zeros(3, np.float32))
@@ -101,7 +101,7 @@ def test_seeding_reproduces_tasks_and_trajectories():
 
     assert_seeding_reproduces(run, 3, 4)
     rng_a, rng_b = np.random.default_rng(7), np.random.default_rng(7)
-    face = GymnasiumFace(PointRobotNavigation())
+    face = GymnasiumAdapter(PointRobotNavigation())
     np.testing.assert_array_equal(face.sample_task(rng_a).goal, face.sample_task(rng_b).goal)
 
 
@@ -117,7 +117,7 @@ def test_registered_id_forwards_kwargs():
 
 
 def test_render_draws_goal_and_robot():
-    face = GymnasiumFace(PointRobotNavigation(), render_mode="rgb_array")
+    face = GymnasiumAdapter(PointRobotNavigation(), render_mode="rgb_array")
     face.set_task(PointRobotTask(goal=np.array([0.0, 1.0], np.float32)))
     face.reset(seed=0)
     image = face.render()

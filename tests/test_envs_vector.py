@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from env_checks import assert_seeding_reproduces
-from mamba_rl.envs.core import FunctionalEnv, GymnasiumFace
+from mamba_rl.envs.core import FunctionalEnv, GymnasiumAdapter
 from mamba_rl.envs.meta import MetaEpisodeFn
 from mamba_rl.envs.point_robot import PointRobotNavigation
 from mamba_rl.envs.vector import FunctionalVectorEnv, GymnasiumVectorEnv
@@ -24,7 +24,7 @@ def functional_prn(seed=0, num_envs=N):
 
 
 def gymnasium_prn(seed=0, num_envs=N):
-    return GymnasiumVectorEnv([lambda: GymnasiumFace(prn())] * num_envs, seed)
+    return GymnasiumVectorEnv([lambda: GymnasiumAdapter(prn())] * num_envs, seed)
 
 
 def goals(tasks):
@@ -157,7 +157,7 @@ def test_discrete_actions_as_integers_or_one_hot_and_terminal_flag():
     env = PickTheArm()
     tasks = [np.int32(2), np.int32(0)]
     functional = FunctionalVectorEnv(MetaEpisodeFn(env), 2, seed=0)
-    gymnasium_based = GymnasiumVectorEnv([lambda: GymnasiumFace(env)] * 2, seed=0)
+    gymnasium_based = GymnasiumVectorEnv([lambda: GymnasiumAdapter(env)] * 2, seed=0)
     integers = np.array([0, 0])
     one_hot = np.eye(3, dtype=np.float32)[integers]
     functional.reset(tasks=tasks)

@@ -33,7 +33,7 @@ def runs(tmp_path_factory):
         summaries = multi.train()
     finally:
         multi.close()
-    single = Trainer(dataclasses.replace(config, seed=1), root / "single_1", progress=False)
+    single = Trainer.new(dataclasses.replace(config, seed=1), root / "single_1", progress=False)
     try:
         single_summary = single.train()
     finally:

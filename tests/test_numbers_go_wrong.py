@@ -25,7 +25,7 @@ def saved_steps(run_dir) -> tuple:
 @pytest.mark.slow
 @pytest.mark.parametrize("part", ["reward", "observation"])
 def test_a_non_finite_env_output_stops_the_run_and_keeps_its_checkpoints(tmp_path, part):
-    trainer = Trainer(make_config("mamba", "PRN", TINY), tmp_path / "run", progress=False)
+    trainer = Trainer.new(make_config("mamba", "PRN", TINY), tmp_path / "run", progress=False)
     real_step = trainer.env.step
 
     def poisoned(actions):

@@ -17,7 +17,7 @@ import pytest
 from flax import nnx
 
 from mamba_rl.config import make_config
-from mamba_rl.dreamer.behavior import Actor, actor_loss, Critic, ReturnNorm
+from mamba_rl.dreamer.actor_critic import Actor, actor_loss, Critic, ReturnNorm
 from mamba_rl.dreamer.nets import MLP, ImageDecoder, ImageEncoder
 from mamba_rl.dreamer.rssm import RSSM
 from mamba_rl.dreamer.world_model import Batch, WorldModel, sample_indices, window_pairs, world_model_loss

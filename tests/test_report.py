@@ -102,7 +102,7 @@ def save_untrained_run(run_dir: Path) -> None:
     """A run directory holding a small untrained agent as its best checkpoint (sub-episodes of 12 steps)."""
     from mamba_rl.checkpoint import Checkpointer
     from mamba_rl.config import make_config
-    from mamba_rl.evaluate import build_agent
+    from mamba_rl.run_setup import build_agent
 
     config = make_config("mamba", "Rooms-3", {
         "deter": 32, "hidden": 16, "stoch": 4, "classes": 4, "units": 16, "encoder_units": 32, "encoder_layers": 1,

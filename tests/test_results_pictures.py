@@ -13,7 +13,8 @@ from PIL import Image
 
 from mamba_rl.cli import main
 from mamba_rl.config import make_config
-from mamba_rl.evaluate import HELD_OUT_SEED, make_env, run_meta_episodes
+from mamba_rl.evaluate import HELD_OUT_SEED, run_meta_episodes
+from mamba_rl.run_setup import make_env
 from mamba_rl.logger import WANDB_ID_FILE, RunLogger
 from mamba_rl.plot import RunCurves, plot_runs, run_labels
 from mamba_rl.viz.policy_pictures import draw_policy_meta_episode, policy_meta_episode, write_gif
@@ -126,7 +127,8 @@ def test_write_gif_strides_and_scales_the_frames(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("env_id", ["Reacher-1", "VisualReacher", "HumanoidDir", "PandaReacher"])
 def test_an_untrained_agent_is_drawn_on_every_physics_family(tmp_path, env_id):
-    from mamba_rl.evaluate import Policy, build_agent
+    from mamba_rl.evaluate import Policy
+    from mamba_rl.run_setup import build_agent
 
     tiny = {"deter": 16, "hidden": 8, "stoch": 2, "classes": 2, "units": 8, "encoder_units": 8, "encoder_layers": 1,
             "cnn_depth": 2, "bins": 15, "env_kwargs": {"sub_episode_length": 4, "num_sub_episodes": 2}}

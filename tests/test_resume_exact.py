@@ -170,7 +170,7 @@ def test_killed_after_a_checkpoint_then_resumed_redoes_the_rows_and_meta_episode
     with Checkpointer(run_dir / "checkpoints") as checkpointer:
         assert checkpointer.latest_step("latest") == 70
 
-    resumed_trainer = Trainer(None, run_dir, resume=True, progress=False)
+    resumed_trainer = Trainer.resume(run_dir, progress=False)
     try:
         assert resumed_trainer.env_steps == 70 and resumed_trainer.replay.next_index == 2
         assert sorted(replay_files(run_dir)) == ["00000000-21.npz", "00000001-21.npz"]  # the later ones taken back

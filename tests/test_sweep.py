@@ -20,7 +20,8 @@ import pytest
 
 from mamba_rl.cli import main
 from mamba_rl.config import make_config, parse_overrides
-from mamba_rl.evaluate import HELD_OUT_SEED, make_env, task_set_hash
+from mamba_rl.evaluate import HELD_OUT_SEED, task_set_hash
+from mamba_rl.run_setup import make_env
 from mamba_rl.sweep import env_dir_name, parse_seeds, plan_sweep
 from test_cli import TINY_SETTINGS, set_args
 

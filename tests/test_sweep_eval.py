@@ -15,7 +15,8 @@ import pytest
 
 from mamba_rl.cli import main
 from mamba_rl.config import make_config, parse_overrides
-from mamba_rl.evaluate import HELD_OUT_SEED, make_env, task_set_hash
+from mamba_rl.evaluate import HELD_OUT_SEED, task_set_hash
+from mamba_rl.run_setup import make_env
 from mamba_rl.sweep_eval import (CONVERGENCE, find_runs, group_runs, is_reusable, read_curve, steps_to_convergence,
                                  trailing_mean)
 from test_cli import TINY_SETTINGS

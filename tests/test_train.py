@@ -3,7 +3,6 @@ run directory, resume, checkpoint round trip, divergence handling and the errors
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import shutil
@@ -16,7 +15,8 @@ import pytest
 
 from mamba_rl.checkpoint import CheckpointError, Checkpointer
 from mamba_rl.config import make_config
-from mamba_rl.evaluate import Policy, load_policy, make_env
+from mamba_rl.evaluate import Policy, load_policy
+from mamba_rl.run_setup import make_env
 from mamba_rl.train import Trainer, TrainingDiverged, updates_due, wm_horizon
 
 # A failed Orbax restore can leave a TensorStore callback that fires after its asyncio loop closed.
@@ -93,7 +93,7 @@ def read_jsonl(path: Path) -> list[dict]:
 def base_run(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("train") / "run"
     config = run_config()
-    trainer = Trainer(config, run_dir, progress=False)
+    trainer = Trainer.new(config, run_dir, progress=False)
     try:
         summary = trainer.train()
     finally:
@@ -202,7 +202,7 @@ def test_checkpoint_round_trip_gives_identical_actions(base_run):
 def test_new_run_in_existing_run_dir_raises(base_run):
     before = (base_run["run_dir"] / "config.json").read_text()
     with pytest.raises(FileExistsError, match="already holds a run"):
-        Trainer(base_run["config"], base_run["run_dir"], progress=False)
+        Trainer.new(base_run["config"], base_run["run_dir"], progress=False)
     assert (base_run["run_dir"] / "config.json").read_text() == before
 
 
@@ -212,7 +212,7 @@ def test_resume_continues_steps_replay_and_updates(base_run, tmp_path):
     old = base_run["trainer"]
     old_replay = tree_digest(run_dir / "replay")
     old_metrics = (run_dir / "metrics.jsonl").read_text()
-    trainer = Trainer(dataclasses.replace(base_run["config"], steps=300), run_dir, resume=True, progress=False)
+    trainer = Trainer.resume(run_dir, steps=300, progress=False)
     # Same config, same networks: reuse the base run's compiled functions instead of compiling them again
     # (the state they run on is the one this trainer restored from disk).
     trainer.agent.train_step, trainer.agent.act = old.agent.train_step, old.agent.act
@@ -260,7 +260,7 @@ def test_resume_continues_the_training_task_stream(base_run, tmp_path):
     run_dir = copy_run(base_run, tmp_path)
     _, meta = restore_onto_agent(base_run, "latest", run_dir)
     assert meta["env_rng"] is not None
-    trainer = Trainer(None, run_dir, resume=True, progress=False)
+    trainer = Trainer.resume(run_dir, progress=False)
     try:
         trainer.env.reset()
         resumed = np.stack([task.goal for task in trainer.env.current_tasks()])
@@ -276,7 +276,7 @@ def test_resume_continues_the_training_task_stream(base_run, tmp_path):
 @pytest.mark.slow
 def test_diverged_update_raises_and_keeps_latest_checkpoint(base_run, tmp_path, monkeypatch):
     run_dir = copy_run(base_run, tmp_path)
-    trainer = Trainer(dataclasses.replace(base_run["config"], steps=300), run_dir, resume=True, progress=False)
+    trainer = Trainer.resume(run_dir, steps=300, progress=False)
     calls = []
 
     def diverging_train_step(state, batch, key):
@@ -317,12 +317,12 @@ def test_resume_without_checkpoint_raises(tmp_path):
     run_dir.mkdir()
     (run_dir / "config.json").write_text(json.dumps(run_config().to_dict()))
     with pytest.raises(CheckpointError, match="no 'latest' checkpoint"):
-        Trainer(None, run_dir, resume=True, progress=False)
+        Trainer.resume(run_dir, progress=False)
 
 
 def test_resume_of_a_directory_without_a_run_raises(tmp_path):
     with pytest.raises(FileNotFoundError, match="config.json"):
-        Trainer(None, tmp_path / "nothing", resume=True, progress=False)
+        Trainer.resume(tmp_path / "nothing", progress=False)
 
 
 def _corrupt(directory: Path) -> int:
@@ -339,7 +339,7 @@ def test_corrupt_checkpoint_on_resume_names_the_path(base_run, tmp_path):
     run_dir = copy_run(base_run, tmp_path)
     assert _corrupt(run_dir / "checkpoints" / "latest") > 0
     with pytest.raises(CheckpointError) as info:
-        Trainer(None, run_dir, resume=True, progress=False)
+        Trainer.resume(run_dir, progress=False)
     assert str(run_dir / "checkpoints" / "latest") in str(info.value)
 
 

@@ -18,10 +18,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from mamba_rl.config import make_config
-from mamba_rl.dreamer.agent import DreamerAgent
 from mamba_rl.dreamer.world_model import Batch
-from mamba_rl.evaluate import make_env
+from mamba_rl.envs.observations import IMAGE_KEY, VECTOR_KEY
 from mamba_rl.multi_seed import stack_seeds
+from mamba_rl.run_setup import build_agent, make_env
 
 
 def _median_time(fn, repeats: int) -> tuple[float, list[float]]:
@@ -34,10 +34,15 @@ def _median_time(fn, repeats: int) -> tuple[float, list[float]]:
 
 
 def _random_batch(env, batch_size: int, length: int, rng: np.random.Generator) -> Batch:
-    """A batch with the shapes and flags of real PRN meta-episodes (contents do not change the cost)."""
+    """A batch with the shapes and flags of real meta-episodes of `env` (contents do not change the cost); image
+    envs get random uint8 frames beside the vector part."""
     is_first = np.zeros((batch_size, length), bool)
     is_first[:, 0] = True
-    return Batch(obs=jnp.asarray(rng.normal(size=(batch_size, length, env.obs_dim)), jnp.float32),
+    obs = jnp.asarray(rng.normal(size=(batch_size, length, env.obs_dim)), jnp.float32)  # [B, L, D]
+    if env.image_shape is not None:
+        frames = rng.integers(0, 256, (batch_size, length, *env.image_shape), dtype=np.uint8)  # [B, L, H, W, C]
+        obs = {VECTOR_KEY: obs, IMAGE_KEY: jnp.asarray(frames)}
+    return Batch(obs=obs,
                  action=jnp.asarray(rng.uniform(-1, 1, (batch_size, length, env.action_dim)), jnp.float32),
                  reward=jnp.asarray(rng.uniform(0, 1, (batch_size, length)), jnp.float32),
                  is_first=jnp.asarray(is_first), is_terminal=jnp.zeros((batch_size, length), bool),
@@ -48,7 +53,7 @@ def update_timer(config) -> tuple[Any, dict[str, Any]]:
     """A callable running one training update of `config` on a fixed full-length batch (compiled on return), and
     what it measures: compile seconds and the shapes that set the cost."""
     env = make_env(config, 1, 0)
-    agent = DreamerAgent(config, env.obs_dim, env.action_dim, env.discrete)
+    agent = build_agent(config, env)
     length = env.meta_episode_length + 1
     batch = _random_batch(env, config.batch_size, length, np.random.default_rng(0))
     env.close()
@@ -78,7 +83,7 @@ def measure_seed_scaling(config, seed_counts: list[int], repeats: int) -> dict[s
     seed's plain `train_step` (S = 1); the counts take turns update by update, so that machine load hits them
     alike. `per_seed_speedup` is per-seed throughput against the first count."""
     env = make_env(config, 1, 0)
-    agent = DreamerAgent(config, env.obs_dim, env.action_dim, env.discrete)
+    agent = build_agent(config, env)
     length = env.meta_episode_length + 1
     rng = np.random.default_rng(0)
     batches = [_random_batch(env, config.batch_size, length, rng) for _ in range(max(seed_counts))]
@@ -123,7 +128,7 @@ def measure_seed_scaling(config, seed_counts: list[int], repeats: int) -> dict[s
 def measure_collection(config, repeats: int, steps: int = 300) -> dict[str, Any]:
     """Env steps/s of the acting loop with config.num_envs envs: one jitted policy call + one env step."""
     env = make_env(config, config.num_envs, 0)
-    agent = DreamerAgent(config, env.obs_dim, env.action_dim, env.discrete)
+    agent = build_agent(config, env)
     state = agent.init_state()
     obs = env.reset()
     is_first = np.ones(env.num_envs, bool)
@@ -132,9 +137,9 @@ def measure_collection(config, repeats: int, steps: int = 300) -> dict[str, Any]
 
     def act_once(obs, is_first, carry, key):
         key, sub = jax.random.split(key)
-        action, carry = agent.act(state.world_model, state.actor, carry, jnp.asarray(obs), jnp.asarray(is_first),
-                                  sub)
-        return np.asarray(action), carry, key
+        action, carry = agent.act(state.world_model, state.actor, carry, jax.tree_util.tree_map(jnp.asarray, obs),
+                                  jnp.asarray(is_first), sub)
+        return agent.env_actions(action), carry, key
 
     action, carry, key = act_once(obs, is_first, carry, key)  # compile
     env.step(action)

@@ -123,7 +123,7 @@ def _resumed_budget(args: argparse.Namespace, overrides: dict, run_dirs: list[Pa
 
     from mamba_rl.config import FIELDS, unknown_field_message, validate
     from mamba_rl.envs.registry import canonical_id
-    from mamba_rl.evaluate import read_run_config
+    from mamba_rl.run_setup import read_run_config
 
     given = dict(overrides)
     env_id, preset = args.env or given.pop("env_id", None), args.preset or given.pop("preset", None)

@@ -2,7 +2,7 @@
 
 A `Config` is a frozen dataclass; every field carries a one-line meaning in its metadata (shown by
 `mamba-rl train --help-config`). `make_config(preset, env_id, overrides)` applies, in order: the defaults below
-(the DreamerV3 / MAMBA reference values, DESIGN section 5), the per-environment defaults of the reference
+(the DreamerV3 / MAMBA reference values; README, "What MAMBA is here"), the per-environment defaults of the reference
 configs, the preset, the preset's per-family settings (`PRESET_ENV_DEFAULTS`), then the user's overrides, and
 validates the result. `load_config_file` reads overrides from a JSON or YAML file (`mamba-rl train --config`).
 """
@@ -145,7 +145,7 @@ class ConfigError(ValueError):
     """A config that cannot work: names the field and the allowed values."""
 
 
-# Per-environment defaults from the reference configs (DESIGN section 5). The horizon schedule follows each
+# Per-environment defaults from the reference configs (README, "What MAMBA is here"). The horizon schedule follows each
 # reference config: `initial_wm_horizon` equal to the whole meta-episode (PRN, PRN-Wind, Escape Room) means no
 # schedule; elsewhere H' grows from 50 over the reference's `reach_wm_horizon_limit`, which counts its doubled
 # step counter, so half of it in real env steps (5e6 -> 2.5M; Humanoid-Dir 15e6 -> 7.5M).

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -13,19 +12,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from mamba_rl.checkpoint import Checkpointer, CheckpointError
-from mamba_rl.config import Config, ConfigError, config_from_dict
+from mamba_rl.config import Config
 from mamba_rl.dreamer.agent import DreamerAgent, PolicyCarry, TrainState
 from mamba_rl.envs.observations import IMAGE_KEY, VECTOR_KEY, Observation, vector_part
-from mamba_rl.envs.registry import make_vector
 from mamba_rl.envs.vector import VectorMetaEnv
+from mamba_rl.run_setup import build_agent, make_env, read_run_config
 
 HELD_OUT_SEED = 1_000_003  # fixed across runs so that every run is scored on the same tasks
 EVAL_BATCH = 100  # meta-episodes evaluated side by side
-
-
-def make_env(config: Config, num_envs: int, seed: int) -> VectorMetaEnv:
-    return make_vector(config.env_id, num_envs, seed, reward_in_obs=config.reward_in_obs,
-                       time_in_obs=config.time_in_obs, **config.env_kwargs)
 
 
 def task_set_hash(tasks: Sequence[Any]) -> str:
@@ -113,14 +107,13 @@ class Policy:
     def reset(self, num_envs: int) -> None:
         self.carry = self.agent.init_carry(num_envs)
 
-    def step(self, carry: PolicyCarry, obs: np.ndarray, is_first: np.ndarray):
-        """Pure-ish step for `run_meta_episodes`: returns numpy actions (indices for discrete envs)."""
+    def act_with_carry(self, carry: PolicyCarry, obs: np.ndarray, is_first: np.ndarray):
+        """`act` with the recurrent state passed in and returned (for `run_meta_episodes`): (env actions, carry)."""
         self.key, key = jax.random.split(self.key)
         actions, carry = self.agent.act(self.state.world_model, self.state.actor, carry,
                                         jax.tree_util.tree_map(jnp.asarray, obs), jnp.asarray(is_first), key,
                                         explore=self.explore)
-        actions = np.asarray(actions)
-        return (actions.argmax(-1) if self.agent.discrete else actions), carry
+        return self.agent.env_actions(actions), carry
 
     def act(self, obs: Observation, is_first: np.ndarray) -> np.ndarray:
         """obs f32[N, D] (augmented as the env gives it; image envs: the {"vector", "image"} dict), is_first
@@ -129,7 +122,7 @@ class Policy:
         num_envs = vector_part(obs).shape[0]
         if self.carry is None or self.carry.deter.shape[0] != num_envs:
             self.reset(num_envs)
-        actions, self.carry = self.step(self.carry, obs, np.asarray(is_first, bool))
+        actions, self.carry = self.act_with_carry(self.carry, obs, np.asarray(is_first, bool))
         return actions
 
     def _checked(self, obs: Observation) -> Observation:
@@ -174,7 +167,7 @@ def evaluate_policy(policy: Policy, episodes: int = 1000, seed: int = HELD_OUT_S
     results = []
     for round_index, start in enumerate(range(0, episodes, num_envs)):
         chunk = tasks[start:start + num_envs]
-        results.append(run_meta_episodes(env, chunk, policy.step, policy.agent.init_carry(num_envs),
+        results.append(run_meta_episodes(env, chunk, policy.act_with_carry, policy.agent.init_carry(num_envs),
                                          on_step=None if on_progress is None else step_done))
         if on_progress is not None:  # a round can end early (terminations): the next starts at its share
             done = (round_index + 1) * env.meta_episode_length
@@ -182,25 +175,6 @@ def evaluate_policy(policy: Policy, episodes: int = 1000, seed: int = HELD_OUT_S
     env.close()
     return EvalResult(np.concatenate([r.returns for r in results]),
                       np.concatenate([r.sub_returns for r in results]), task_set_hash(tasks))
-
-
-def read_run_config(run_dir: str | Path) -> Config:
-    path = Path(run_dir) / "config.json"
-    if not path.is_file():
-        raise FileNotFoundError(f"{run_dir} is not a mamba-rl run directory (no config.json); pass the --logdir "
-                                f"of a `mamba-rl train` run")
-    try:
-        return config_from_dict(json.loads(path.read_text()))
-    except (ValueError, TypeError) as error:  # not JSON (json.JSONDecodeError), or not a config (ConfigError)
-        raise ConfigError(f"{path} is damaged or not a mamba-rl config ({error}); restore it, or start the run "
-                          f"anew in another --logdir") from None
-
-
-def build_agent(config: Config) -> DreamerAgent:
-    probe = make_env(config, 1, 0)
-    agent = DreamerAgent(config, probe.obs_dim, probe.action_dim, probe.discrete, probe.image_shape)
-    probe.close()
-    return agent
 
 
 def load_policy(run_dir: str | Path, checkpoint: str = "best", seed: int = 0) -> Policy:

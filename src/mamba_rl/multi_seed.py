@@ -22,8 +22,8 @@ import numpy as np
 
 from mamba_rl.config import Config
 from mamba_rl.dreamer.agent import TrainState
-from mamba_rl.evaluate import read_run_config
-from mamba_rl.train import StopSignals, Trainer, _Display, _StopRequested, compile_ahead, train
+from mamba_rl.run_setup import read_run_config
+from mamba_rl.train import StopSignals, Trainer, _Display, _StopRequested, compile_ahead, open_trainer, train
 
 def seed_run_dirs(logdir: str | Path, seeds: list[int]) -> list[Path]:
     """The run directory of each seed: LOGDIR/seed_N."""
@@ -52,7 +52,7 @@ class MultiSeedTrainer:
         self.trainers: list[Trainer] = []
         try:
             for config, run_dir in zip(configs, run_dirs):
-                self.trainers.append(Trainer(config, run_dir, resume=resume, progress=False))
+                self.trainers.append(open_trainer(config, run_dir, resume=resume, progress=False))
             _check_same_config([t.config for t in self.trainers])
         except BaseException:
             self.close()

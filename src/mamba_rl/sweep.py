@@ -150,7 +150,7 @@ def plan_sweep(env_ids: list[str], presets: list[str], seeds: list[int], steps: 
     """Every (env, preset, seed) run with its status read from its directory; raises ConfigError / ValueError
     (an unknown env id) for bad input before anything is written. steps: every run's budget, or the --steps
     values ((preset or None, N) pairs, `preset_budgets`)."""
-    from mamba_rl.evaluate import make_env
+    from mamba_rl.run_setup import make_env
 
     overrides = dict(overrides or {})
     for key, option in (("seed", "--seeds"), ("steps", "--steps")):
@@ -265,7 +265,7 @@ def measure_timing(config: Config) -> Timing:
 
         return Timing(**measure_iteration(config), step_call_s=0.0, sequence_length=0)
     from mamba_rl.bench import measure_collection, update_timer
-    from mamba_rl.evaluate import make_env
+    from mamba_rl.run_setup import make_env
 
     one_update, info = update_timer(config)
     times = []

@@ -42,13 +42,13 @@ import numpy as np
 
 from mamba_rl.checkpoint import Checkpointer, CheckpointError
 from mamba_rl.config import Config, ConfigError
-from mamba_rl.dreamer.agent import DreamerAgent, TrainState
 from mamba_rl.dreamer.world_model import Batch
 from mamba_rl.envs.observations import Observation, from_replay_fields, take, to_replay_fields, vector_part
 from mamba_rl.envs.vector import StepBatch
-from mamba_rl.evaluate import HELD_OUT_SEED, EvalResult, Policy, evaluate_policy, make_env, read_run_config
+from mamba_rl.evaluate import HELD_OUT_SEED, EvalResult, Policy, evaluate_policy
 from mamba_rl.logger import RunLogger, cut_metrics
 from mamba_rl.replay import MetaEpisodeReplay
+from mamba_rl.run_setup import build_agent, make_env, read_run_config
 
 
 def replay_bytes_per_step(env) -> int:
@@ -271,29 +271,38 @@ class _EpisodeBuilder:
 class Trainer:
     """The one stateful object: owns the env, the replay, the agent state and the run directory."""
 
-    def __init__(self, config: Config | int | None, run_dir: str | Path, resume: bool = False,
-                 progress: bool | str = True):
-        """config: the run's Config; with resume=True it may be None (keep the saved config) or a new step
-        budget (an int, or a Config whose `steps` is taken). progress: True (a progress bar on a terminal, one-line
-        summaries otherwise), "lines" (one-line summaries) or False (quiet). A fresh run whose budget ends inside
-        the random prefill is refused (ConfigError)."""
-        self.run_dir = Path(run_dir)
-        self.progress = progress
-        self._stop = StopSignals()  # installed while `train` runs
-        check_run_dir(self.run_dir)
-        if resume:
-            saved = read_run_config(self.run_dir)
-            config = _resumed_config(saved, config)
-            check_resumable(self.run_dir, saved, config)
-            if config != saved:
-                (self.run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
-        elif (self.run_dir / "config.json").exists():
-            raise FileExistsError(f"{self.run_dir} already holds a run: add --resume to continue it (the same "
+    @classmethod
+    def new(cls, config: Config, run_dir: str | Path, progress: bool | str = True) -> Trainer:
+        """A fresh run of `config` in `run_dir`. Refused where `run_dir` already holds a run (FileExistsError) or
+        where the budget ends inside the random prefill (ConfigError). progress: True (a progress bar on a
+        terminal, one-line summaries otherwise), "lines" (one-line summaries) or False (quiet)."""
+        run_dir = Path(run_dir)
+        check_run_dir(run_dir)
+        if (run_dir / "config.json").exists():
+            raise FileExistsError(f"{run_dir} already holds a run: add --resume to continue it (the same "
                                   f"command line is accepted) or choose another --logdir")
-        self.config = config
+        return cls(config, run_dir, resuming=False, progress=progress)
+
+    @classmethod
+    def resume(cls, run_dir: str | Path, steps: int | None = None, progress: bool | str = True) -> Trainer:
+        """Continue the run in `run_dir` from its `latest` checkpoint, with its saved config; `steps` gives it a new
+        step budget (not below the env steps already done)."""
+        run_dir = Path(run_dir)
+        check_run_dir(run_dir)
+        saved = read_run_config(run_dir)
+        config = saved if steps is None else dataclasses.replace(saved, steps=steps)
+        check_resumable(run_dir, saved, config)
+        if config != saved:
+            (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
+        return cls(config, run_dir, resuming=True, progress=progress)
+
+    def __init__(self, config: Config, run_dir: Path, resuming: bool, progress: bool | str = True):
+        """Built by `Trainer.new` or `Trainer.resume`, which check the run directory first."""
+        self.run_dir, self.config, self.progress = run_dir, config, progress
+        self._stop = StopSignals()  # installed while `train` runs
         self.env = make_env(config, config.num_envs, config.seed)
         self.full_length = self.env.meta_episode_length + 1  # H actions, H + 1 observations
-        if not resume:
+        if not resuming:
             try:
                 check_budget(config, self.env.num_envs, self.env.meta_episode_length, self.env.num_sub_episodes)
             except ConfigError:
@@ -303,8 +312,7 @@ class Trainer:
         note = replay_memory_note(self.env, config.replay_capacity)
         if note:
             print(note, file=sys.stderr)
-        self.agent = DreamerAgent(config, self.env.obs_dim, self.env.action_dim, self.env.discrete,
-                                  self.env.image_shape)
+        self.agent = build_agent(config, self.env)
         self.checkpointer = Checkpointer(self.run_dir / "checkpoints", writer=True)
         self.env_steps = 0
         self.updates = 0
@@ -317,7 +325,7 @@ class Trainer:
         self._compiled: set = set()  # (function, argument shapes) already compiled by `compile_ahead`
         self.builder: _EpisodeBuilder | None = None  # set by `start_collection`
         self._resumed: tuple[dict, dict | None] | None = None  # (metadata, extras) of the checkpoint resumed from
-        if resume:
+        if resuming:
             self._resume()
         else:
             (self.run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
@@ -537,7 +545,7 @@ class Trainer:
     def collect(self, actions: np.ndarray) -> None:
         """One step of the N training envs; finished meta-episodes go to the replay."""
         env = self.env
-        step = env.step(actions.argmax(-1) if env.discrete else actions)
+        step = env.step(self.agent.env_actions(actions))
         check_finite_step(step, self.config.env_id, self.env_steps, self.checkpointer)
         stored_actions = actions.astype(np.float32)
         for i in range(env.num_envs):
@@ -638,12 +646,16 @@ class Trainer:
         self.env.close()
 
 
-def _resumed_config(saved: Config, requested: Config | int | None) -> Config:
-    """A resumed run keeps its saved config; only the step budget may change (a Config's `steps` or an int)."""
-    if requested is None:
-        return saved
-    steps = requested if isinstance(requested, int) else requested.steps
-    return dataclasses.replace(saved, steps=steps)
+def open_trainer(config: Config | int | None, run_dir: str | Path, resume: bool = False,
+                 progress: bool | str = True) -> Trainer:
+    """`Trainer.new(config, ...)`, or with resume=True `Trainer.resume` keeping the saved config, with a new step
+    budget where `config` gives one (an int, or a Config whose `steps` is taken; None keeps the saved budget)."""
+    if not resume:
+        if not isinstance(config, Config):
+            raise TypeError(f"a new run needs a Config, got {type(config).__name__}")
+        return Trainer.new(config, run_dir, progress=progress)
+    steps = config if isinstance(config, int) or config is None else config.steps
+    return Trainer.resume(run_dir, steps=steps, progress=progress)
 
 
 def check_resumable(run_dir: Path, saved: Config, config: Config) -> None:
@@ -852,7 +864,7 @@ def train(config: Config, run_dir: str | Path, resume: bool = False, progress: b
         from mamba_rl.baselines.run import train_baseline
 
         return train_baseline(config, run_dir, resume=resume, progress=progress)
-    trainer = Trainer(config, run_dir, resume=resume, progress=progress)
+    trainer = open_trainer(config, run_dir, resume=resume, progress=progress)
     try:
         return trainer.train()
     finally:

@@ -1,7 +1,7 @@
 """Held-out evaluation of a recurrent baseline on the project's fixed task set, in one jitted rollout.
 
 The tasks are the ones every mamba-rl evaluation scores (``evaluate.HELD_OUT_SEED``, drawn by the functional vector
-env's ``sample_tasks``, so they match ``evaluate.make_env(...).sample_tasks``); the result is an
+env's ``sample_tasks``, so they match ``run_setup.make_env(...).sample_tasks``); the result is an
 ``evaluate.EvalResult`` carrying their ``task_set_hash``. Each task runs one meta-episode with the policy's
 deterministic action; a reward counts towards the sub-episode it was earned in, as in ``run_meta_episodes``.
 

@@ -15,7 +15,7 @@ resumed run restores the whole state, so it continues exactly where its checkpoi
 checkpoint are redone).
 
 An env without a functional form (the physics envs, a user's Gymnasium env) takes the host path
-(``host_path.py``): the same agents and updates, collection through the Gymnasium vector env ``evaluate.make_env``
+(``host_path.py``): the same agents and updates, collection through the Gymnasium vector env ``run_setup.make_env``
 builds, whole meta-episodes per iteration, one iteration per chunk, held-out evaluation on ``evaluate_policy``'s
 tasks (``HostHeldOutEvaluator``). Its checkpoints hold the agent state and, in the metadata, the training envs'
 ``rng_state``: a resumed run draws new tasks where the saved stream stood (a Gymnasium env's generators are
@@ -43,7 +43,8 @@ from mamba_rl.baselines.rollout import PolicyObservation, action_features
 from mamba_rl.checkpoint import Checkpointer, CheckpointError
 from mamba_rl.config import Config, ConfigError, canonical_env_key
 from mamba_rl.envs.registry import UserEnvironmentError, make_functional, make_vector
-from mamba_rl.evaluate import HELD_OUT_SEED, EvalResult, make_env, read_run_config
+from mamba_rl.evaluate import HELD_OUT_SEED, EvalResult
+from mamba_rl.run_setup import make_env, read_run_config
 from mamba_rl.logger import RunLogger, cut_metrics
 
 CHUNK_ITERATIONS = 10  # iterations per compiled call at most (fewer when evaluations are due more often)
@@ -164,7 +165,7 @@ def build_baseline(config: Config) -> Any:
 
 def agent_env_config(config: Config, agent: Any) -> Config:
     """``config`` with the observation features the baseline sees (the last reward, the time as it was told), the
-    config ``evaluate.make_env`` builds its env from."""
+    config ``run_setup.make_env`` builds its env from."""
     meta_fn = agent.meta_fn
     return dataclasses.replace(config, reward_in_obs=meta_fn.reward_in_obs, time_in_obs=meta_fn.time_in_obs)
 
@@ -181,7 +182,7 @@ def baseline_evaluator(config: Config, agent: Any, episodes: int, seed: int = HE
 
 def baseline_iterations(config: Config, agent: Any) -> Any:
     """What runs the run's iterations, ``train_iterations(state, num_iterations)``: the agent's compiled loop over
-    a functional env, else ``HostIterations`` over ``num_tasks`` envs of ``evaluate.make_env`` (seeded by the
+    a functional env, else ``HostIterations`` over ``num_tasks`` envs of ``run_setup.make_env`` (seeded by the
     run's seed; ``close()`` it)."""
     if agent.functional:
         return agent

@@ -3,7 +3,7 @@
 All learnable state lives in `TrainState` (pure dicts of arrays plus Optax states), so it can be checkpointed,
 donated to `train_step`, and restored onto the same structure. The Flax NNX graph definitions are static and
 held by `DreamerAgent`; inside jit the modules are rebuilt from them with `nnx.merge`, which costs nothing at
-run time (a `jax.jit` over split state is ~10x cheaper per call than `nnx.jit`, DESIGN section 1).
+run time (a `jax.jit` over split state is ~10x cheaper per call than `nnx.jit`).
 """
 
 from __future__ import annotations
@@ -13,11 +13,12 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax import nnx
 
 from mamba_rl.config import Config
-from mamba_rl.dreamer.behavior import Actor, Critic, ReturnNorm, actor_loss, critic_loss
+from mamba_rl.dreamer.actor_critic import Actor, Critic, ReturnNorm, actor_loss, critic_loss
 from mamba_rl.dreamer.rssm import LatentState, features
 from mamba_rl.dreamer.world_model import Batch, WorldModel, gather_time, sample_indices, world_model_loss
 
@@ -130,6 +131,12 @@ class DreamerAgent:
         else:
             action = jnp.clip(action, -1.0, 1.0)  # what the environment executes is what the model sees
         return action, PolicyCarry(state.deter, state.stoch, action)
+
+    def env_actions(self, actions: jax.Array | np.ndarray) -> np.ndarray:
+        """What the env takes for `act`'s actions [N, A]: the index [N] of each one-hot for a discrete env, the
+        (clipped) vectors as they are otherwise."""
+        actions = np.asarray(actions)
+        return actions.argmax(-1) if self.discrete else actions
 
     # ----- learning -----
     def _train_step(self, state: TrainState, batch: Batch, key: jax.Array):

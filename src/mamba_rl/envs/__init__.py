@@ -1,6 +1,6 @@
 """Meta-RL task families, the meta-episode wrapper and the environment registry."""
 
-from mamba_rl.envs.core import FunctionalEnv, GymnasiumFace, MetaEnv, check_meta_env
+from mamba_rl.envs.core import FunctionalEnv, GymnasiumAdapter, MetaEnv, check_meta_env
 from mamba_rl.envs.escape_room import EscapeRoom, escape_room_reference_policy, escape_room_reference_policy_init
 from mamba_rl.envs.meta import MetaEpisode, MetaEpisodeFn, MetaState
 from mamba_rl.envs.humanoid_dir import HumanoidDir
@@ -20,7 +20,7 @@ __all__ = [
     "EscapeRoom",
     "FunctionalEnv",
     "FunctionalVectorEnv",
-    "GymnasiumFace",
+    "GymnasiumAdapter",
     "GymnasiumVectorEnv",
     "HumanoidDir",
     "HumanoidReferencePolicy",

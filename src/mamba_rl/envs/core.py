@@ -5,7 +5,7 @@
   environments run in one compiled call (see ``vector.FunctionalVectorEnv``).
 * ``MetaEnv``: the Gymnasium-side protocol for user environments: a ``gymnasium.Env`` that also has
   ``sample_task(rng)`` and ``set_task(task)``. ``check_meta_env`` says clearly what is missing.
-* ``GymnasiumFace``: shows any ``FunctionalEnv`` as an ordinary single-sub-episode ``gymnasium.Env``
+* ``GymnasiumAdapter``: shows any ``FunctionalEnv`` as an ordinary single-sub-episode ``gymnasium.Env``
   that is also a ``MetaEnv``.
 
 Conventions: continuous actions live in [-1, 1]^A and are clipped inside ``step``; discrete actions are
@@ -191,7 +191,7 @@ def validate_action(action: Any, env: FunctionalEnv) -> np.ndarray:
     return array
 
 
-class GymnasiumFace(gymnasium.Env):
+class GymnasiumAdapter(gymnasium.Env):
     """A ``FunctionalEnv`` as a single-sub-episode ``gymnasium.Env`` that also is a ``MetaEnv``.
 
     One Gymnasium episode is one sub-episode: ``truncated=True`` after ``sub_episode_length`` steps.

@@ -159,26 +159,35 @@ def prn_reference_policy(
     key: jax.Array | None = None,
     *,
     sub_episode_length: int = 100,
+    reach_tolerance: float = 0.02,
+    sweep_radius: float = 1.0,
+    advance_when_past: bool = False,
 ) -> tuple[jax.Array, PRNPolicyState]:
     """One step of the scripted PRN policy: ``(action f32[2], next policy_state)``.
 
     ``obs`` is the augmented observation [x, y, last_reward, ...] (MetaEpisodeFn with reward_in_obs=True;
-    a time feature after it is ignored). While the goal is unknown it runs to (1, 0) and sweeps the arc
-    counter-clockwise; the first positive reward gives the goal exactly (reward = 1 - distance and the
-    goal is on the unit circle), after which it goes straight to the goal, in this and every later
-    sub-episode. Sub-episode boundaries are counted with ``sub_episode_length``. Pure; ``key`` is unused.
+    a time feature after it is ignored). While the goal is unknown it runs to (sweep_radius, 0) and sweeps the
+    arc of that radius counter-clockwise, moving the sweep point on once the robot is within
+    ``reach_tolerance`` of it (the goal disk is 0.2 wide), or with ``advance_when_past`` also once the robot is
+    near the arc and already past the point in angle. The first positive reward gives the goal exactly (reward
+    = 1 - distance and the goal is on the unit circle), after which it goes straight to the goal, in this and
+    every later sub-episode. Sub-episode boundaries are counted with ``sub_episode_length``. Pure; ``key`` is
+    unused.
     """
     del key
     position = obs[:2]
     new_sub_episode, goal_known, goal = _remember_goal(policy_state, obs, sub_episode_length)
 
     sweep_angle = jnp.where(new_sub_episode, 0.0, policy_state.sweep_angle)
-    sweep_point = jnp.stack([jnp.cos(sweep_angle), jnp.sin(sweep_angle)])
-    reached = jnp.linalg.norm(position - sweep_point) < 0.02  # close enough: the goal disk is 0.2 wide
+    sweep_point = sweep_radius * jnp.stack([jnp.cos(sweep_angle), jnp.sin(sweep_angle)])
+    reached = jnp.linalg.norm(position - sweep_point) < reach_tolerance
+    if advance_when_past:
+        near_arc = jnp.linalg.norm(position) > sweep_radius - reach_tolerance
+        reached = reached | (near_arc & (jnp.arctan2(position[1], position[0]) > sweep_angle))
     # advance by one step of the clipped box's speed along the arc's tangent (faster on the diagonals)
     tangent_speed = 0.95 * STEP_SCALE / jnp.maximum(jnp.abs(jnp.sin(sweep_angle)), jnp.abs(jnp.cos(sweep_angle)))
     sweep_angle = jnp.where(reached, jnp.minimum(sweep_angle + tangent_speed, jnp.pi), sweep_angle)
-    sweep_point = jnp.stack([jnp.cos(sweep_angle), jnp.sin(sweep_angle)])
+    sweep_point = sweep_radius * jnp.stack([jnp.cos(sweep_angle), jnp.sin(sweep_angle)])
 
     target = jnp.where(goal_known, goal, sweep_point)
     action = _action_towards(position, target)

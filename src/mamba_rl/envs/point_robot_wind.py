@@ -14,8 +14,6 @@ step and accepts a looser "reached the sweep point" test, since the wind jitters
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
 
@@ -25,8 +23,7 @@ from mamba_rl.envs.point_robot import (
     PointRobotState,
     PointRobotTask,
     PRNPolicyState,
-    _action_towards,
-    _remember_goal,
+    prn_reference_policy,
     prn_reference_policy_init,
 )
 
@@ -73,28 +70,9 @@ def prn_wind_reference_policy(
     *,
     sub_episode_length: int = 100,
 ) -> tuple[jax.Array, PRNPolicyState]:
-    """One step of the scripted PRN-Wind policy: ``(action f32[2], next policy_state)``.
-
-    Same plan as ``prn_reference_policy`` (sweep the arc counter-clockwise until a positive reward, infer the
-    goal exactly from it, then go straight to the goal in this and every later sub-episode), with a wind
-    tolerant sweep: the sweep point advances once the robot is within ``_REACH_TOLERANCE`` of it or already
-    past it in angle. The reward still pins the goal exactly: it is computed at the observed position.
-    ``obs`` = [x, y, last_reward, ...]. Pure; ``key`` is unused.
-    """
-    del key
-    position = obs[:2]
-    new_sub_episode, goal_known, goal = _remember_goal(policy_state, obs, sub_episode_length)
-
-    sweep_angle = jnp.where(new_sub_episode, 0.0, policy_state.sweep_angle)
-    sweep_point = _SWEEP_RADIUS * jnp.stack([jnp.cos(sweep_angle), jnp.sin(sweep_angle)])
-    near_arc = jnp.linalg.norm(position) > _SWEEP_RADIUS - _REACH_TOLERANCE
-    past_in_angle = near_arc & (jnp.arctan2(position[1], position[0]) > sweep_angle)
-    reached = (jnp.linalg.norm(position - sweep_point) < _REACH_TOLERANCE) | past_in_angle
-    tangent_speed = 0.95 * STEP_SCALE / jnp.maximum(jnp.abs(jnp.sin(sweep_angle)), jnp.abs(jnp.cos(sweep_angle)))
-    sweep_angle = jnp.where(reached, jnp.minimum(sweep_angle + tangent_speed, jnp.pi), sweep_angle)
-    sweep_point = _SWEEP_RADIUS * jnp.stack([jnp.cos(sweep_angle), jnp.sin(sweep_angle)])
-
-    target = jnp.where(goal_known, goal, sweep_point)
-    action = _action_towards(position, target)
-    next_state = PRNPolicyState(policy_state.steps + 1, sweep_angle.astype(jnp.float32), goal_known, goal)
-    return action.astype(jnp.float32), next_state
+    """One step of the scripted PRN-Wind policy: ``prn_reference_policy`` with a wind-tolerant sweep (the
+    sweep point advances once the robot is within ``_REACH_TOLERANCE`` of it or already past it in angle, on
+    an arc of radius ``_SWEEP_RADIUS``). The reward still pins the goal exactly: it is computed at the
+    observed position. ``obs`` = [x, y, last_reward, ...]. Pure; ``key`` is unused."""
+    return prn_reference_policy(policy_state, obs, key, sub_episode_length=sub_episode_length,
+                                reach_tolerance=_REACH_TOLERANCE, sweep_radius=_SWEEP_RADIUS, advance_when_past=True)

@@ -14,7 +14,7 @@ Reward, after each step, with d the distance from the fingertip to the current g
 max(0, 1 - d / 0.05). Goals 1..N-1 pay on the first step the fingertip is within 0.05 of them and the next
 goal becomes current (the payment cannot be collected again in this sub-episode); goal N pays on every
 step. Minus 0.01 * |u|^2 for the clipped action u, minus 0.5e-3 * sum(clip(cfrc_ext, -1, 1)^2), the contact
-cost of DESIGN.md. The suite's reacher model disables contacts (``<flag contact="disable"/>``), so with the
+cost (docs/environments.md). The suite's reacher model disables contacts (``<flag contact="disable"/>``), so with the
 stock model that cost is exactly 0 and is not computed; it is computed (from ``physics.data.cfrc_ext``, after
 ``mj_rnePostConstraint``) only when contacts are enabled in the model.
 

@@ -29,7 +29,7 @@ import gymnasium
 from mamba_rl.envs import humanoid_dir as _humanoid  # the physics modules import no simulator
 from mamba_rl.envs import panda_reacher as _panda
 from mamba_rl.envs import visual_reacher as _visual_reacher
-from mamba_rl.envs.core import FunctionalEnv, GymnasiumFace, action_space_of, observation_space_of
+from mamba_rl.envs.core import FunctionalEnv, GymnasiumAdapter, action_space_of, observation_space_of
 from mamba_rl.envs.escape_room import EscapeRoom
 from mamba_rl.envs.meta import MetaEpisodeFn
 from mamba_rl.envs.point_robot import PointRobotNavigation
@@ -77,7 +77,7 @@ def register_gymnasium_only(gym_id: str, alias: str, entry_point: str, row: dict
 
 def _gymnasium_creator(make: Callable[..., FunctionalEnv]) -> Callable[..., gymnasium.Env]:
     def create(render_mode: str | None = None, **kwargs: Any) -> gymnasium.Env:
-        return GymnasiumFace(make(**kwargs), render_mode=render_mode)
+        return GymnasiumAdapter(make(**kwargs), render_mode=render_mode)
 
     return create
 

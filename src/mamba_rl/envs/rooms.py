@@ -12,8 +12,8 @@ left edge of room 1, cell (0, 1).
 Reward, after each move: +1 if the agent stands on goal i and goals 1 .. i-1 were all reached earlier in
 this sub-episode, else -0.1. Goals 1 .. N-1 pay once per sub-episode (reaching one moves the target on);
 goal N pays on every step the agent stands on it once all earlier goals were reached (also after leaving
-and coming back). A goal reached out of order pays -0.1 and does not count. T = 100, K = 2 (DESIGN.md: the
-paper's text does not give T, K or the exact layout; we follow the DESIGN table).
+and coming back). A goal reached out of order pays -0.1 and does not count. T = 100, K = 2 (the paper's
+text does not give T, K or the exact layout; docs/environments.md lists the choices).
 
 Observation: the normalised position (x / (W - 1), y / 2) in [0, 1]^2, where W = 6N - 3 is the map width.
 

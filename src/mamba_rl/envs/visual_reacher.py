@@ -14,14 +14,14 @@ The image comes from ``reacher.TopCamera`` with ``FAST_RENDER``: one ``mujoco.Re
 per env, made on the first ``reset``. ``MetaEpisode`` adds the last reward and t / H beside the image (its
 observation is then ``{"vector": [r, t/H], "image": uint8[64, 64, 3]}``).
 
-T x K = 300 x 2 (DESIGN.md section 6; the paper: "a single goal Reacher scenario with two sub-episodes").
+T x K = 300 x 2 (docs/environments.md; the paper: "a single goal Reacher scenario with two sub-episodes").
 
 The state stays available for scripted policies, tests and pictures, though the agent does not see it:
 ``info["state"]`` after every ``reset`` / ``step`` and ``state()`` (both f32[4]: fingertip x, y, shoulder and
 wrist velocity, exactly ReacherN's observation), and ``fingertip()``.
 
 Deviations: none in the physics or the reward. The paper does not give the image size, camera or colours;
-this uses the suite's own fixed camera and materials at the 64 x 64 of DESIGN.md, with the rendering speed
+this uses the suite's own fixed camera and materials at 64 x 64 (docs/environments.md), with the rendering speed
 settings of ``reacher.FAST_RENDER`` (what they turn down does not change the picture; docs/environments.md).
 
 Needs the ``mujoco`` extra (``pip install "mamba-rl[mujoco]"``) and headless OpenGL (EGL); importing this

@@ -27,7 +27,8 @@ from mamba_rl.envs.core import to_numpy_tree
 from mamba_rl.envs.meta import augment_observation
 from mamba_rl.envs.observations import IMAGE_KEY
 from mamba_rl.envs.registry import canonical_id, make_functional, make_vector
-from mamba_rl.evaluate import HELD_OUT_SEED, Policy, make_env
+from mamba_rl.evaluate import HELD_OUT_SEED, Policy
+from mamba_rl.run_setup import make_env
 from mamba_rl.viz.trajectories import _FAMILIES, plot_meta_episode
 
 WHO = "trained policy"

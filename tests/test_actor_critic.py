@@ -1,4 +1,4 @@
-"""Tests for mamba_rl.dreamer.behavior: lambda-returns, return normalisation, imagination weights."""
+"""Tests for mamba_rl.dreamer.actor_critic: lambda-returns, return normalisation, imagination weights."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from flax import nnx
 
 from mamba_rl.config import make_config
-from mamba_rl.dreamer.behavior import Actor, ReturnNorm, imagine, lambda_returns, update_return_norm
+from mamba_rl.dreamer.actor_critic import Actor, ReturnNorm, imagine, lambda_returns, update_return_norm
 from mamba_rl.dreamer.dists import twohot_bins
 from mamba_rl.dreamer.rssm import LatentState
 from mamba_rl.dreamer.world_model import WorldModel

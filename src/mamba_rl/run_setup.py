@@ -1,0 +1,43 @@
+"""What train, evaluate and bench share to set a run up: its config read back, its env and its agent built."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from mamba_rl.config import Config, ConfigError, config_from_dict
+from mamba_rl.dreamer.agent import DreamerAgent
+from mamba_rl.envs.registry import make_vector
+from mamba_rl.envs.vector import VectorMetaEnv
+
+
+def make_env(config: Config, num_envs: int, seed: int) -> VectorMetaEnv:
+    """`num_envs` meta-episode envs of the run's env, with its observation extras and env_kwargs."""
+    return make_vector(config.env_id, num_envs, seed, reward_in_obs=config.reward_in_obs,
+                       time_in_obs=config.time_in_obs, **config.env_kwargs)
+
+
+def read_run_config(run_dir: str | Path) -> Config:
+    """The config a run directory was trained with (its config.json); clear errors for a missing or damaged one."""
+    path = Path(run_dir) / "config.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{run_dir} is not a mamba-rl run directory (no config.json); pass the --logdir "
+                                f"of a `mamba-rl train` run")
+    try:
+        return config_from_dict(json.loads(path.read_text()))
+    except (ValueError, TypeError) as error:  # not JSON (json.JSONDecodeError), or not a config (ConfigError)
+        raise ConfigError(f"{path} is damaged or not a mamba-rl config ({error}); restore it, or start the run "
+                          f"anew in another --logdir") from None
+
+
+def build_agent(config: Config, env: VectorMetaEnv | None = None) -> DreamerAgent:
+    """The run's agent, shaped by `env` (or by a one-env probe of the run's env, closed again)."""
+    probe = env if env is not None else make_env(config, 1, 0)
+    try:
+        return DreamerAgent(config, probe.obs_dim, probe.action_dim, probe.discrete, probe.image_shape)
+    finally:
+        if env is None:
+            probe.close()
+
+
+__all__ = ["build_agent", "make_env", "read_run_config"]
