@@ -40,17 +40,7 @@ def _train(args: argparse.Namespace) -> int:
     from mamba_rl.train import TrainingDiverged, check_run_dir, train
 
     if args.help_config:
-        config = _requested_config(args)
-        print(f"config fields with the values of --env {config.env_id} --preset {config.preset}"
-              f"{' and the given --config / --set' if args.config or args.set else ''}:")
-        print(describe_fields(config))
-        if config.agent != "dreamer":
-            from mamba_rl.baselines.run import describe_baseline
-
-            print(f"\n{config.agent} hyperparameters (set as baseline.NAME=VALUE; of the fields above it reads only "
-                  f"the run ones: env, seed, steps, evaluation, checkpoints, logging):")
-            print(describe_baseline(config))
-        return 0
+        return _print_help_config(args)
     if args.logdir is None:
         raise ValueError("--logdir DIR is required (where the run is written)")
     if args.seeds is not None and args.seed is not None:
@@ -76,6 +66,26 @@ def _train(args: argparse.Namespace) -> int:
     except TrainingDiverged as error:
         print(f"error: {error}", file=sys.stderr)
         return 3
+    _print_final_evaluations(args, summaries, run_dirs)
+    return 0
+
+
+def _print_help_config(args: argparse.Namespace) -> int:
+    """`train --help-config`: every config field with the value this run would get."""
+    config = _requested_config(args)
+    print(f"config fields with the values of --env {config.env_id} --preset {config.preset}"
+          f"{' and the given --config / --set' if args.config or args.set else ''}:")
+    print(describe_fields(config))
+    if config.agent != "dreamer":
+        from mamba_rl.baselines.run import describe_baseline
+
+        print(f"\n{config.agent} hyperparameters (set as baseline.NAME=VALUE; of the fields above it reads only "
+              f"the run ones: env, seed, steps, evaluation, checkpoints, logging):")
+        print(describe_baseline(config))
+    return 0
+
+
+def _print_final_evaluations(args: argparse.Namespace, summaries: list[dict], run_dirs: list[Path]) -> None:
     for i, summary in enumerate(summaries):
         which = "" if args.seeds is None else f", seed {args.seeds[i]}"
         _print_summary(summary, f"final evaluation{which} ({summary['episodes']} held-out tasks)")
@@ -85,7 +95,6 @@ def _train(args: argparse.Namespace) -> int:
               f"{max(returns):.2f})")
     print(f"run written to {args.logdir}" if args.seeds is None else
           f"runs written to {', '.join(str(d) for d in run_dirs)}")
-    return 0
 
 
 def _overrides(args: argparse.Namespace) -> dict:
@@ -348,11 +357,8 @@ def _sweep(args: argparse.Namespace) -> int:
     return sweep.run_command(args)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="mamba-rl", description="Model-based meta-RL: MAMBA and baselines.")
-    sub = parser.add_subparsers(dest="command", required=True)
-    parser.commands = sub.choices  # name -> the command's parser
-
+def _add_train_parser(sub) -> None:
+    """`mamba-rl train`."""
     t = sub.add_parser("train", help="train an agent on a meta-RL environment", epilog=EPILOG_TRAIN,
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        description="Train MAMBA or a Dreamer baseline; writes config, replay, checkpoints, "
@@ -387,6 +393,9 @@ def build_parser() -> argparse.ArgumentParser:
                         " --set) and exit")
     t.set_defaults(func=_train)
 
+
+def _add_eval_parser(sub) -> None:
+    """`mamba-rl eval`."""
     e = sub.add_parser("eval", help="evaluate a trained run on held-out tasks",
                        description="Evaluate a run's checkpoint on held-out tasks (deterministic policy) and print"
                                    " mean +- std of the total and per-sub-episode returns; writes a JSON file.")
@@ -402,6 +411,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", default=None, metavar="DIR", help="directory for --show's files (default RUN_DIR/pictures)")
     e.set_defaults(func=_eval)
 
+
+def _add_plot_parser(sub) -> None:
+    """`mamba-rl plot`."""
     pl = sub.add_parser("plot", help="draw learning curves of one or more runs to a PNG",
                         description="Draw the held-out return against real env steps and against wall-clock hours, "
                                     "and the return of each sub-episode, for one or more runs overlaid (from their "
@@ -411,6 +423,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="PNG to write (default RUN_DIR/learning_curves.png; several runs: in their common parent)")
     pl.set_defaults(func=_plot)
 
+
+def _add_envs_parser(sub) -> None:
+    """`mamba-rl envs`."""
     v = sub.add_parser("envs", help="list the environments", description="List environment ids with their "
                        "observation and action spaces and sub-episode length x count (T x K).")
     v.add_argument("--json", action="store_true", help="print JSON instead of a table")
@@ -425,6 +440,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--seed", type=_seed, default=None, help="seed of the held-out task with --show (default 0)")
     v.set_defaults(func=_envs)
 
+
+def _add_bench_parser(sub) -> None:
+    """`mamba-rl bench`."""
     b = sub.add_parser("bench", help="throughput benchmark (update time, collection speed, act latency)",
                        description="Measure seconds per training update on the PRN config, env steps/s while "
                                    "collecting with 10 envs, and act latency; writes JSON and a PNG.")
@@ -447,6 +465,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --reference-dir: alternations of 2 updates per side (5)")
     b.set_defaults(func=_bench)
 
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="mamba-rl", description="Model-based meta-RL: MAMBA and baselines.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    parser.commands = sub.choices  # name -> the command's parser
+    for add in (_add_train_parser, _add_eval_parser, _add_plot_parser, _add_envs_parser, _add_bench_parser):
+        add(sub)
     sweep.add_parser(sub).set_defaults(func=_sweep)
     sweep_eval.add_parser(sub).set_defaults(func=sweep_eval.run_command)
     report_command.add_parser(sub).set_defaults(func=report_command.run_command)

@@ -311,8 +311,24 @@ def make_config(preset: str = "mamba", env_id: str = "PRN", overrides: dict[str,
     return config
 
 
+_POSITIVE = ("steps", "num_envs", "deter", "hidden", "stoch", "classes", "encoder_layers", "encoder_units",
+             "cnn_depth", "units", "head_layers", "bins", "batch_size", "chunk_length", "imag_horizon",
+             "horizon_bucket", "eval_every", "eval_tasks", "checkpoint_every", "log_every", "scan_unroll",
+             "replay_capacity", "model_lr", "actor_lr", "critic_lr", "model_eps", "ac_eps", "model_clip", "ac_clip")
+_NON_NEGATIVE = ("wm_indices", "imag_starts", "conv_chunk", "wm_horizon_steps", "prefill_episodes", "pretrain_updates",
+                 "free_bits", "dyn_scale", "rep_scale", "actor_entropy", "train_ratio", "slow_critic_reg")
+_UNIT_INTERVAL = ("unimix", "discount", "lambda_", "retnorm_decay", "slow_critic_fraction", "wm_reward_indices")
+
+
 def validate(config: Config) -> None:
     """Fail at start-up, naming the field and what is allowed."""
+    _validate_types(config)
+    _validate_ranges(config)
+    _validate_combinations(config)
+
+
+def _validate_types(config: Config) -> None:
+    """Each field holds a value of its default's type (and one of its choices, where it has them)."""
     for name, f in FIELDS.items():
         value = getattr(config, name)
         choices = f.metadata.get("choices")
@@ -331,26 +347,25 @@ def validate(config: Config) -> None:
                 raise ConfigError(f"{name} must be a number, got {value!r}")
             if not math.isfinite(value):
                 raise ConfigError(f"{name} must be a finite number, got {value!r}")
+
+
+def _validate_ranges(config: Config) -> None:
+    """Numbers inside the range each field allows."""
     if not 0 <= config.seed < 2**32:
         raise ConfigError(f"seed must be in 0 .. {2**32 - 1} (32 bits), got {config.seed}")
-    positive = ["steps", "num_envs", "deter", "hidden", "stoch", "classes", "encoder_layers", "encoder_units",
-                "cnn_depth", "units", "head_layers", "bins", "batch_size", "chunk_length", "imag_horizon",
-                "horizon_bucket", "eval_every", "eval_tasks", "checkpoint_every", "log_every", "scan_unroll", "replay_capacity"]
-    for name in positive:
+    for name in _POSITIVE:
         if getattr(config, name) <= 0:
             raise ConfigError(f"{name} must be > 0, got {getattr(config, name)!r}")
-    non_negative = ["wm_indices", "imag_starts", "conv_chunk", "wm_horizon_steps", "prefill_episodes", "pretrain_updates",
-                    "free_bits", "dyn_scale", "rep_scale", "actor_entropy", "train_ratio", "slow_critic_reg"]
-    for name in non_negative:
+    for name in _NON_NEGATIVE:
         if getattr(config, name) < 0:
             raise ConfigError(f"{name} must be >= 0, got {getattr(config, name)!r}")
-    unit = ["unimix", "discount", "lambda_", "retnorm_decay", "slow_critic_fraction", "wm_reward_indices"]
-    for name in unit:
+    for name in _UNIT_INTERVAL:
         if not 0.0 <= getattr(config, name) <= 1.0:
             raise ConfigError(f"{name} must be in [0, 1], got {getattr(config, name)!r}")
-    for name in ["model_lr", "actor_lr", "critic_lr", "model_eps", "ac_eps", "model_clip", "ac_clip"]:
-        if getattr(config, name) <= 0:
-            raise ConfigError(f"{name} must be > 0, got {getattr(config, name)!r}")
+
+
+def _validate_combinations(config: Config) -> None:
+    """Fields that constrain each other, and the mappings."""
     if not 0 < config.actor_min_std <= config.actor_max_std:
         raise ConfigError("actor_min_std must be > 0 and <= actor_max_std")
     if config.initial_wm_horizon <= 1:

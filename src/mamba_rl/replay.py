@@ -220,17 +220,7 @@ class MetaEpisodeReplay:
         directory = Path(directory)
         if not directory.is_dir():
             raise FileNotFoundError(f"replay directory {directory} does not exist; nothing to resume from")
-        for leftover in sorted(directory.glob(f"*{_TEMP_SUFFIX}")):
-            warnings.warn(f"skipping temporary replay file {leftover} (an interrupted write)", stacklevel=2)
-            if resume_at is not None:  # the writer resuming: nobody else is writing it
-                leftover.unlink()
-
-        files = _list_episode_files(directory)  # [(index, length, path)] sorted by index
-        if resume_at is not None:
-            for index, _, path in files:
-                if index >= resume_at:
-                    path.unlink()
-            files = [file for file in files if file[0] < resume_at]
+        files = _episode_files_to_resume(directory, resume_at)
         # Keep the newest files that fit, by the lengths in their names (checked against the data below).
         first_kept, kept_steps = len(files), 0
         while first_kept > 0 and (kept_steps + files[first_kept - 1][1] <= capacity_steps or first_kept == len(files)):
@@ -317,6 +307,22 @@ class MetaEpisodeReplay:
 
 
 # -------------------------------------------------------------------- files
+
+
+def _episode_files_to_resume(directory: Path, resume_at: int | None) -> list[tuple[int, int, Path]]:
+    """The episode files of `directory` as [(index, length, path)] sorted by index, temporary files skipped with a
+    warning; with `resume_at`, the temporary files and the files from index `resume_at` on are deleted first."""
+    for leftover in sorted(directory.glob(f"*{_TEMP_SUFFIX}")):
+        warnings.warn(f"skipping temporary replay file {leftover} (an interrupted write)", stacklevel=3)
+        if resume_at is not None:  # the writer resuming: nobody else is writing it
+            leftover.unlink()
+    files = _list_episode_files(directory)
+    if resume_at is None:
+        return files
+    for index, _, path in files:
+        if index >= resume_at:
+            path.unlink()
+    return [file for file in files if file[0] < resume_at]
 
 
 def _list_episode_files(directory: Path) -> list[tuple[int, int, Path]]:

@@ -110,27 +110,20 @@ def train_agent(
     log = log_fn or (lambda row: None)
     num_iterations = max(1, math.ceil(total_steps / agent.steps_per_iteration))
     start = time.perf_counter()
-    state = agent.init(jax.random.PRNGKey(seed))
-    result = TrainResult(agent, state)
+    result = TrainResult(agent, agent.init(jax.random.PRNGKey(seed)))
 
     def evaluate(env_steps: int) -> None:
-        scores = evaluator(result.state.params)
-        row = {"env_steps": env_steps, "wall_clock_s": time.perf_counter() - start,
-               "held_out_return_mean": float(scores.returns.mean()), "held_out_return_std": float(scores.returns.std()),
-               "held_out_sub_means": scores.sub_returns.mean(0).tolist(), "task_set_hash": scores.task_set_hash}
+        row = _evaluation_row(evaluator(result.state.params), env_steps, time.perf_counter() - start)
         result.evaluations.append(row)
         log(row)
 
     evaluate(0)
-    done, last_eval = 0, 0
-    while done < num_iterations:
+    done, last_eval, out_of_time = 0, 0, False
+    while done < num_iterations and not out_of_time:
         chunk = min(iterations_per_call, num_iterations - done)
         result.state, metrics = agent.train_iterations(result.state, num_iterations=chunk)
-        metrics = jax.device_get(metrics)  # each [chunk]
-        elapsed = time.perf_counter() - start
-        for i in range(chunk):
-            row = {"iteration": done + i + 1, "env_steps": (done + i + 1) * agent.steps_per_iteration,
-                   "wall_clock_s": elapsed, **{name: float(np.asarray(v)[i]) for name, v in metrics.items()}}
+        for row in _iteration_rows(jax.device_get(metrics), chunk, done, agent.steps_per_iteration,
+                                   time.perf_counter() - start):
             result.history.append(row)
             log(row)
         done += chunk
@@ -139,6 +132,18 @@ def train_agent(
         if env_steps - last_eval >= eval_every_steps or done == num_iterations or out_of_time:
             evaluate(env_steps)
             last_eval = env_steps
-        if out_of_time:
-            break
     return result
+
+
+def _evaluation_row(scores, env_steps: int, wall_clock_s: float) -> dict[str, Any]:
+    return {"env_steps": env_steps, "wall_clock_s": wall_clock_s,
+            "held_out_return_mean": float(scores.returns.mean()), "held_out_return_std": float(scores.returns.std()),
+            "held_out_sub_means": scores.sub_returns.mean(0).tolist(), "task_set_hash": scores.task_set_hash}
+
+
+def _iteration_rows(metrics: dict[str, Any], chunk: int, done: int, steps_per_iteration: int,
+                    wall_clock_s: float) -> list[dict[str, Any]]:
+    """One row per iteration of a chunk: metrics {name: [chunk]} after `done` earlier iterations."""
+    return [{"iteration": done + i + 1, "env_steps": (done + i + 1) * steps_per_iteration,
+             "wall_clock_s": wall_clock_s, **{name: float(np.asarray(v)[i]) for name, v in metrics.items()}}
+            for i in range(chunk)]

@@ -213,6 +213,18 @@ def _door_approach_action(position: jax.Array, door_angle: jax.Array) -> jax.Arr
     return _action_towards(position, jnp.where(far_from_door, inner, outer))
 
 
+def _remember_door(policy_state: EscapeRoomPolicyState, position: jax.Array, outside: jax.Array,
+                   new_sub_episode: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(door_known, door_angle): the first step that gets out fixes the door where it crossed the wall, pi/32
+    further along the slide."""
+    # where the previous step crossed the wall (meaningful only on the step that got out)
+    _, _, _, crossing = wall_crossings(policy_state.previous_position, position)
+    just_escaped = outside & ~policy_state.door_known & ~new_sub_episode
+    lead_in = jnp.where(policy_state.sliding, policy_state.slide_direction * jnp.pi / 32, 0.0)
+    door_angle = jnp.where(just_escaped, jnp.arctan2(crossing[1], crossing[0]) + lead_in, policy_state.door_angle)
+    return policy_state.door_known | just_escaped, door_angle
+
+
 def escape_room_reference_policy(
     policy_state: EscapeRoomPolicyState,
     obs: jax.Array,
@@ -235,15 +247,7 @@ def escape_room_reference_policy(
     position = obs[:2]
     new_sub_episode = policy_state.steps % sub_episode_length == 0
     outside = jnp.linalg.norm(position) > ROOM_RADIUS
-
-    # where the previous step crossed the wall (meaningful only on the step that got out)
-    _, _, _, crossing = wall_crossings(policy_state.previous_position, position)
-    just_escaped = outside & ~policy_state.door_known & ~new_sub_episode
-    lead_in = jnp.where(policy_state.sliding, policy_state.slide_direction * jnp.pi / 32, 0.0)
-    door_angle = jnp.where(
-        just_escaped, jnp.arctan2(crossing[1], crossing[0]) + lead_in, policy_state.door_angle
-    )
-    door_known = policy_state.door_known | just_escaped
+    door_known, door_angle = _remember_door(policy_state, position, outside, new_sub_episode)
 
     slide_direction = jnp.where(new_sub_episode, jnp.where(position[0] < 0, -1.0, 1.0), policy_state.slide_direction)
     # the wall is first touched AT the end (not on the way there), so the first way out found is the door's

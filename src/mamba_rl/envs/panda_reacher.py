@@ -217,6 +217,15 @@ class PandaReacher(gymnasium.Env):
         self.render_mode = render_mode
         self.description = DESCRIPTION
 
+        self._build_scene(PyBullet, LowPolyPanda)
+        self._goal: np.ndarray | None = None
+        self._goal_tuple = (0.0, 0.0, 0.0)
+        self._last_reward = 0.0
+        self._steps = 0
+        self._started = False
+
+    def _build_scene(self, PyBullet, LowPolyPanda) -> None:  # noqa: N803 (the simulator's classes)
+        """panda-gym's PandaReach scene (without the target sphere), the arm coloured, and the camera."""
         with _process_stdout_silenced():
             self.sim = PyBullet(render_mode="rgb_array", renderer="Tiny")  # DIRECT: one private client per env
         # disconnect at garbage collection or interpreter exit at the latest (pybullet_utils' own __del__
@@ -225,18 +234,14 @@ class PandaReacher(gymnasium.Env):
         self.robot = LowPolyPanda(
             self.sim, block_gripper=True, base_position=np.array(ROBOT_BASE_POSITION), control_type="ee"
         )
-        self.sim.create_plane(z_offset=-0.4)  # panda-gym's PandaReach scene, without the target sphere
+        self.sim.create_plane(z_offset=-0.4)
         self.sim.create_table(length=1.1, width=0.7, height=0.4, x_offset=-0.3)
         self._client = self.sim.physics_client
         self._robot_body = self.sim._bodies_idx[self.robot.body_name]
         self._colour_robot()
         self._view_matrix = self._client.computeViewMatrixFromYawPitchRoll(
-            cameraTargetPosition=CAMERA_TARGET,
-            distance=CAMERA_DISTANCE,
-            yaw=CAMERA_YAW,
-            pitch=CAMERA_PITCH,
-            roll=0.0,
-            upAxisIndex=2,
+            cameraTargetPosition=CAMERA_TARGET, distance=CAMERA_DISTANCE, yaw=CAMERA_YAW, pitch=CAMERA_PITCH,
+            roll=0.0, upAxisIndex=2,
         )
         self._projections = {  # image width -> projection matrix of its scene rows
             size: self._client.computeProjectionMatrixFOV(
@@ -244,11 +249,6 @@ class PandaReacher(gymnasium.Env):
             )
             for size in (self.image_size, self.render_size)
         }
-        self._goal: np.ndarray | None = None
-        self._goal_tuple = (0.0, 0.0, 0.0)
-        self._last_reward = 0.0
-        self._steps = 0
-        self._started = False
 
     def _colour_robot(self) -> None:
         for link in range(-1, self._client.getNumJoints(self._robot_body)):

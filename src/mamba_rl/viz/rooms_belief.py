@@ -105,6 +105,17 @@ def default_snapshot_steps(sub_episode_length: int, num_sub_episodes: int, per_s
     return steps
 
 
+def _query_rewards(policy, paths: list[list[int]], key: jax.Array, *, length: int, action_dim: int,
+                   samples: int) -> np.ndarray:
+    """The predicted reward at the end of each path from the policy's current posterior: f32[len(paths)]."""
+    actions = np.zeros((len(paths), length, action_dim), np.float32)  # [N, L, A] one-hot, padded by STAY
+    for i, path in enumerate(paths):
+        actions[i, np.arange(length), path + [STAY] * (length - len(path))] = 1.0
+    lengths = jnp.asarray([len(path) for path in paths], jnp.int32)
+    return np.asarray(predicted_arrival_rewards(policy.agent, policy.state.world_model, policy.carry.deter[0],
+                                                policy.carry.stoch[0], jnp.asarray(actions), lengths, key, samples))
+
+
 def trace_belief(policy, num_rooms: int, sub_episode_length: int, num_sub_episodes: int, task_seed: int = 0,
                  snapshot_steps: list[int] | None = None, samples: int = 8, seed: int = 0) -> BeliefTrace:
     """Run `policy` (an `evaluate.Policy` trained on Rooms-N) for one meta-episode on the task drawn from
@@ -126,16 +137,7 @@ def trace_belief(policy, num_rooms: int, sub_episode_length: int, num_sub_episod
     key = jax.random.PRNGKey(seed + 1)
     policy.reset(1)
 
-    def query(paths: list[list[int]], key: jax.Array) -> np.ndarray:
-        """The predicted reward at the end of each path from the policy's current posterior: f32[len(paths)]."""
-        actions = np.zeros((len(paths), length, env.action_dim), np.float32)  # [N, L, A] one-hot, padded by STAY
-        for i, path in enumerate(paths):
-            actions[i, np.arange(length), path + [STAY] * (length - len(path))] = 1.0
-        lengths = jnp.asarray([len(path) for path in paths], jnp.int32)
-        return np.asarray(predicted_arrival_rewards(policy.agent, policy.state.world_model, policy.carry.deter[0],
-                                                    policy.carry.stoch[0], jnp.asarray(actions), lengths, key,
-                                                    samples))
-
+    query = functools.partial(_query_rewards, policy, length=length, action_dim=env.action_dim, samples=samples)
     for t in range(horizon + 1):
         cell = tuple(int(v) for v in np.asarray(meta_state.env_state.cell))
         cells.append(cell)
@@ -144,9 +146,8 @@ def trace_belief(policy, num_rooms: int, sub_episode_length: int, num_sub_episod
         key, query_key = jax.random.split(key)
         if t in snapshots:
             paths = shortest_paths(num_rooms, cell)
-            grid = np.full((ROOM_SIZE, map_width(num_rooms)), np.nan, np.float32)
-            for (x, y), value in zip(floor, query([paths[target] for target in floor], query_key)):
-                grid[y, x] = value
+            grid = np.full((ROOM_SIZE, map_width(num_rooms)), np.nan, np.float32)  # [3, W]
+            grid[tuple(np.asarray(floor).T[::-1])] = query([paths[target] for target in floor], query_key)
             maps.append(grid)
             own.append(grid[cell[1], cell[0]])
         else:
