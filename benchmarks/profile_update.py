@@ -26,7 +26,7 @@ import numpy as np
 
 from mamba_rl.bench import _random_batch
 from mamba_rl.config import make_config, parse_overrides
-from mamba_rl.dreamer.agent import DreamerAgent
+from mamba_rl.dreamer.agent import DreamerAgent, actor_loss_kwargs, critic_loss_kwargs, world_model_loss_kwargs
 from mamba_rl.dreamer.actor_critic import actor_loss, critic_loss
 from mamba_rl.dreamer.rssm import LatentState
 from mamba_rl.dreamer.world_model import gather_time, sample_indices, world_model_loss
@@ -41,7 +41,7 @@ def components(agent: DreamerAgent, state, batch, key):
     sg = jax.lax.stop_gradient
 
     def wm_loss(params):
-        return world_model_loss(agent.world_model(params), batch, key, c)
+        return world_model_loss(agent.world_model(params), batch, key, **world_model_loss_kwargs(c))
 
     def wm_grad(params):
         return jax.value_and_grad(wm_loss, has_aux=True)(params)
@@ -54,7 +54,7 @@ def components(agent: DreamerAgent, state, batch, key):
 
     def behaviour_loss(actor_params, wm_params, critic_params):
         return actor_loss(agent.actor(actor_params), agent.world_model(sg(wm_params)), agent.critic(critic_params),
-                          state.return_norm, start, start_cont, key, c, agent.reinforce)
+                          state.return_norm, start, start_cont, key, **actor_loss_kwargs(c, agent.discrete))
 
     def behaviour_grad(actor_params, wm_params, critic_params):
         return jax.value_and_grad(behaviour_loss, has_aux=True)(actor_params, wm_params, critic_params)
@@ -63,7 +63,8 @@ def components(agent: DreamerAgent, state, batch, key):
 
     def value_grad(critic_params, slow_params):
         return jax.value_and_grad(lambda p: critic_loss(agent.critic(p), agent.critic(slow_params), traj.feat,
-                                                        returns, traj.weight, c), has_aux=True)(critic_params)
+                                                        returns, traj.weight, **critic_loss_kwargs(c)),
+                                  has_aux=True)(critic_params)
 
     behaviour_args = (state.actor, state.world_model, state.critic)
     return {"world model: loss": (jax.jit(wm_loss), (state.world_model,)),

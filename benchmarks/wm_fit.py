@@ -141,7 +141,7 @@ def train_ours(out: Path, name: str, data_path: Path, overrides: list[str], eval
     import optax
 
     from mamba_rl.config import make_config, parse_overrides
-    from mamba_rl.dreamer.agent import DreamerAgent
+    from mamba_rl.dreamer.agent import DreamerAgent, world_model_loss_kwargs
     from mamba_rl.dreamer.dists import symexp, twohot_bins
     from mamba_rl.dreamer.rssm import LatentState, features
     from mamba_rl.dreamer.world_model import Batch, world_model_loss
@@ -158,9 +158,12 @@ def train_ours(out: Path, name: str, data_path: Path, overrides: list[str], eval
         return Batch(pick("obs"), pick("action"), pick("reward"), pick("is_first"), pick("is_terminal"),
                      jnp.ones(pick("reward").shape, jnp.float32))
 
+    loss_kwargs = world_model_loss_kwargs(config)
+
     @jax.jit
     def update(params, opt, batch, key):
-        grads = jax.grad(lambda p: world_model_loss(agent.world_model(p), batch, key, config)[0])(params)
+        loss_fn = lambda p: world_model_loss(agent.world_model(p), batch, key, **loss_kwargs)[0]  # noqa: E731
+        grads = jax.grad(loss_fn)(params)
         updates_, opt = agent.wm_tx.update(grads, opt, params)
         return optax.apply_updates(params, updates_), opt
 

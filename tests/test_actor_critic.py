@@ -10,6 +10,7 @@ from flax import nnx
 
 from mamba_rl.config import make_config
 from mamba_rl.dreamer.actor_critic import Actor, ReturnNorm, imagine, lambda_returns, update_return_norm
+from mamba_rl.dreamer.agent import actor_kwargs, world_model_kwargs
 from mamba_rl.dreamer.dists import twohot_bins
 from mamba_rl.dreamer.rssm import LatentState
 from mamba_rl.dreamer.world_model import WorldModel
@@ -116,9 +117,9 @@ def test_return_norm_small_returns_keep_scale_one():
 def imagined():
     config = make_config("mamba", "PRN", TINY)
     rngs = nnx.Rngs(0)
-    world_model = WorldModel(4, 2, config, rngs=rngs)
+    world_model = WorldModel(4, 2, **world_model_kwargs(config), rngs=rngs)
     feat_dim = config.stoch * config.classes + config.deter
-    actor = Actor(feat_dim, 2, False, config, rngs=rngs)
+    actor = Actor(feat_dim, 2, False, **actor_kwargs(config), rngs=rngs)
     n, horizon, discount = 6, 5, 0.9
     start = LatentState(jax.random.normal(jax.random.PRNGKey(1), (n, config.deter)),
                         jax.nn.one_hot(jax.random.randint(jax.random.PRNGKey(2), (n, config.stoch), 0, 4), 4))
@@ -126,7 +127,8 @@ def imagined():
 
     @nnx.jit
     def run(world_model, actor, start, start_cont, key):
-        return imagine(world_model, actor, start, start_cont, horizon, discount, twohot_bins(config.bins), key)
+        return imagine(world_model, actor, start, start_cont, key, horizon=horizon, discount=discount,
+                       bin_values=twohot_bins(config.bins))
 
     traj = run(world_model, actor, start, start_cont, jax.random.PRNGKey(3))
     cont = nnx.jit(lambda wm, f: jax.nn.sigmoid(wm.cont_head(f)[..., 0]))(world_model, traj.feat)

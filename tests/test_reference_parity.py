@@ -18,6 +18,8 @@ from flax import nnx
 
 from mamba_rl.config import make_config
 from mamba_rl.dreamer.actor_critic import Actor, actor_loss, Critic, ReturnNorm
+from mamba_rl.dreamer.agent import (actor_kwargs, actor_loss_kwargs, critic_kwargs, world_model_kwargs,
+                                   world_model_loss_kwargs)
 from mamba_rl.dreamer.nets import MLP, ImageDecoder, ImageEncoder
 from mamba_rl.dreamer.rssm import RSSM
 from mamba_rl.dreamer.world_model import Batch, WorldModel, sample_indices, window_pairs, world_model_loss
@@ -182,14 +184,14 @@ def _batch(obs: np.ndarray) -> Batch:
 def test_kl_over_every_step_sees_observations_the_loss_indices_miss(kl_steps):
     """Perturb an observation after every loss index: only `kl_steps='all'` makes the loss depend on it."""
     config = make_config("mamba", "PRN", {**TINY, "kl_steps": kl_steps, "free_bits": 0.0})
-    model = WorldModel(4, 2, config, rngs=nnx.Rngs(0))
+    model = WorldModel(4, 2, **world_model_kwargs(config), rngs=nnx.Rngs(0))
     obs = np.random.default_rng(0).normal(size=(2, 16, 4)).astype(np.float32)
     batch = _batch(obs)
     key = next(k for k in map(jax.random.PRNGKey, range(100))
                if int(sample_indices(jax.random.split(k)[1], batch.mask, 2).max()) <= 12)  # the loss's own draw
     changed = batch._replace(obs=batch.obs.at[:, 14].add(3.0))
-    base = float(world_model_loss(model, batch, key, config)[0])
-    moved = float(world_model_loss(model, changed, key, config)[0])
+    base = float(world_model_loss(model, batch, key, **world_model_loss_kwargs(config))[0])
+    moved = float(world_model_loss(model, changed, key, **world_model_loss_kwargs(config))[0])
     if kl_steps == "all":
         assert abs(moved - base) > 1e-4
     else:
@@ -202,12 +204,14 @@ def test_kl_over_every_step_sees_observations_the_loss_indices_miss(kl_steps):
 @pytest.mark.parametrize("horizon", [2, 5])
 def test_imagination_horizon_counts_states_including_the_start(horizon):
     config = make_config("mamba", "PRN", {**TINY, "imag_horizon": horizon})
-    world_model = WorldModel(4, 2, config, rngs=nnx.Rngs(0))
+    world_model = WorldModel(4, 2, **world_model_kwargs(config), rngs=nnx.Rngs(0))
     feat_dim = config.stoch * config.classes + config.deter
-    actor, critic = Actor(feat_dim, 2, False, config, rngs=nnx.Rngs(1)), Critic(feat_dim, config, rngs=nnx.Rngs(2))
+    actor = Actor(feat_dim, 2, False, **actor_kwargs(config), rngs=nnx.Rngs(1))
+    critic = Critic(feat_dim, **critic_kwargs(config), rngs=nnx.Rngs(2))
     start = world_model.rssm.initial_state((3,))
     _, (traj, returns, _, _) = actor_loss(actor, world_model, critic, ReturnNorm(jnp.zeros(()), jnp.zeros(())),
-                                          start, jnp.ones(3), jax.random.PRNGKey(0), config, False)
+                                          start, jnp.ones(3), jax.random.PRNGKey(0),
+                                          **actor_loss_kwargs(config, discrete=False))
     assert traj.feat.shape[0] == horizon  # states 0..H-1
     assert returns.shape == (horizon - 1, 3) and traj.weight.shape == (horizon - 1, 3)  # losses at 0..H-2
 
@@ -220,13 +224,14 @@ def _fit_world_model(reward_rule: str, updates: int = 250) -> float:
     import optax
 
     config = make_config("mamba", "PRN", {**TINY, "reconstruction_window": 3, "wm_indices": 16, "units": 32})
-    graph, params = nnx.split(WorldModel(3, 2, config, rngs=nnx.Rngs(0)))
+    graph, params = nnx.split(WorldModel(3, 2, **world_model_kwargs(config), rngs=nnx.Rngs(0)))
+    loss_kwargs = world_model_loss_kwargs(config)
     tx = optax.adam(3e-3)
     opt = tx.init(params)
 
     @jax.jit
     def update(params, opt, batch, key):
-        loss_fn = lambda p: world_model_loss(nnx.merge(graph, p), batch, key, config)  # noqa: E731
+        loss_fn = lambda p: world_model_loss(nnx.merge(graph, p), batch, key, **loss_kwargs)  # noqa: E731
         (_, (_, metrics)), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
         step, opt = tx.update(grads, opt, params)
         return optax.apply_updates(params, step), opt, metrics["wm/multi_reward"]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 
 import jax
@@ -12,6 +11,7 @@ import pytest
 from flax import nnx
 
 from mamba_rl.config import make_config
+from mamba_rl.dreamer.agent import world_model_kwargs, world_model_loss_kwargs
 from mamba_rl.dreamer.rssm import LatentState, features
 from mamba_rl.dreamer.world_model import (Batch, WorldModel, gather_time, sample_indices, unusual_reward_steps,
                                           world_model_loss)
@@ -28,7 +28,7 @@ def tiny_config(**overrides):
 
 @pytest.fixture(scope="module")
 def model():
-    return WorldModel(OBS_DIM, ACTION_DIM, tiny_config(), rngs=nnx.Rngs(0))
+    return WorldModel(OBS_DIM, ACTION_DIM, **world_model_kwargs(tiny_config()), rngs=nnx.Rngs(0))
 
 
 def make_batch(seed=0, is_first_at=(0,), mask_lengths=None) -> Batch:
@@ -184,11 +184,11 @@ def test_gather_time():
 def _jitted_loss(model, wm_indices: int, with_grad: bool):
     """One compiled loss per (model, wm_indices); the KL settings are traced so that they do not recompile."""
     graph, _ = nnx.split(model)
-    base = tiny_config(wm_indices=wm_indices)
+    base = world_model_loss_kwargs(tiny_config(wm_indices=wm_indices))
 
     def f(params, batch, key, free_bits, dyn_scale, rep_scale):
-        config = dataclasses.replace(base, free_bits=free_bits, dyn_scale=dyn_scale, rep_scale=rep_scale)
-        loss, (_, metrics) = world_model_loss(nnx.merge(graph, params), batch, key, config)
+        kwargs = {**base, "free_bits": free_bits, "dyn_scale": dyn_scale, "rep_scale": rep_scale}
+        loss, (_, metrics) = world_model_loss(nnx.merge(graph, params), batch, key, **kwargs)
         return loss, metrics
 
     return jax.jit(jax.grad(lambda *a: f(*a)[0]) if with_grad else f)
@@ -290,10 +290,11 @@ def test_reward_indices_put_the_prediction_losses_at_the_rewarded_step(model):
     """wm_reward_indices=1: every loss index is the one rewarded step, so the decoder loss is that step's."""
     batch = make_batch(seed=6)._replace(reward=jnp.zeros((B, T)).at[:, 5].set(0.9))
     config = tiny_config(wm_reward_indices=1.0, reconstruction_window=0)
-    _, (states, metrics) = world_model_loss(model, batch, jax.random.PRNGKey(0), config)
+    _, (states, metrics) = world_model_loss(model, batch, jax.random.PRNGKey(0), **world_model_loss_kwargs(config))
     per_step = model.decoder.loss(features(states), batch.obs)  # [B, T]: the same posterior sample
     np.testing.assert_allclose(float(metrics["wm/decoder"]), float(per_step[:, 5].mean()), rtol=1e-5)
-    _, (_, uniform) = world_model_loss(model, batch, jax.random.PRNGKey(0), tiny_config(reconstruction_window=0))
+    _, (_, uniform) = world_model_loss(model, batch, jax.random.PRNGKey(0),
+                                       **world_model_loss_kwargs(tiny_config(reconstruction_window=0)))
     assert abs(float(uniform["wm/decoder"]) - float(per_step[:, 5].mean())) > 1e-3
 
 
@@ -306,12 +307,13 @@ def test_reward_head_on_deter_ignores_the_stochastic_part():
     other_stoch = feat.at[:, :16].set(jax.random.normal(jax.random.PRNGKey(1), (3, 16)))
     other_deter = feat.at[:, 16:].set(jax.random.normal(jax.random.PRNGKey(2), (3, 32)))
     for source, stoch_matters in (("deter", False), ("features", True)):
-        wm = WorldModel(OBS_DIM, ACTION_DIM, tiny_config(reward_head_input=source), rngs=nnx.Rngs(0))
+        config = tiny_config(reward_head_input=source)
+        wm = WorldModel(OBS_DIM, ACTION_DIM, **world_model_kwargs(config), rngs=nnx.Rngs(0))
         out = wm.reward_head.out  # zero-initialised: give it weights so that the logits depend on the input
         out.kernel.value = jax.random.normal(jax.random.PRNGKey(3), out.kernel.value.shape)
         base = wm.reward_logits(feat)
         assert not np.allclose(wm.reward_logits(other_deter), base)
         assert np.allclose(wm.reward_logits(other_stoch), base) != stoch_matters, source
         _, (_, metrics) = world_model_loss(wm, make_batch(seed=7), jax.random.PRNGKey(0),
-                                           tiny_config(reward_head_input=source))
+                                           **world_model_loss_kwargs(config))
         assert np.isfinite(float(metrics["wm/reward"]))

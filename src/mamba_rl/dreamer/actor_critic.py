@@ -13,7 +13,6 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
-from mamba_rl.config import Config
 from mamba_rl.dreamer.dists import (bounded_normal_params, categorical_entropy, normal_entropy, normal_log_prob,
                                     twohot_bins, twohot_loss, twohot_mean, unimix_logits)
 from mamba_rl.dreamer.nets import MLP
@@ -22,12 +21,15 @@ from mamba_rl.dreamer.world_model import WorldModel
 
 
 class Actor(nnx.Module):
-    def __init__(self, feat_dim: int, action_dim: int, discrete: bool, config: Config, *, rngs: nnx.Rngs):
+    """An MLP of `layers` x `units` over latent features [..., feat_dim]. Discrete actions: a categorical mixed
+    with `unimix` of the uniform; continuous: a normal of std in [min_std, max_std]. init and dtype as `RSSM`'s."""
+
+    def __init__(self, feat_dim: int, action_dim: int, discrete: bool, *, layers: int, units: int, min_std: float,
+                 max_std: float, unimix: float, init: str = "reference", dtype=jnp.float32, rngs: nnx.Rngs):
         self.discrete = discrete
-        self.min_std, self.max_std, self.unimix = config.actor_min_std, config.actor_max_std, config.unimix
+        self.min_std, self.max_std, self.unimix = min_std, max_std, unimix
         out = action_dim if discrete else 2 * action_dim
-        self.mlp = MLP(feat_dim, config.head_layers, config.units, out, init=config.init_scheme,
-                       dtype=jnp.dtype(config.compute_dtype), rngs=rngs)
+        self.mlp = MLP(feat_dim, layers, units, out, init=init, dtype=dtype, rngs=rngs)
 
     def __call__(self, feat: jax.Array):
         """Discrete: log-probs [..., A]. Continuous: (mean, std) [..., A] each."""
@@ -63,9 +65,11 @@ class Actor(nnx.Module):
 
 
 class Critic(nnx.Module):
-    def __init__(self, feat_dim: int, config: Config, *, rngs: nnx.Rngs):
-        self.mlp = MLP(feat_dim, config.head_layers, config.units, config.bins, outscale=0.0,
-                       init=config.init_scheme, dtype=jnp.dtype(config.compute_dtype), rngs=rngs)
+    """An MLP of `layers` x `units` from latent features [..., feat_dim] to two-hot value logits over `bins`."""
+
+    def __init__(self, feat_dim: int, *, layers: int, units: int, bins: int, init: str = "reference",
+                 dtype=jnp.float32, rngs: nnx.Rngs):
+        self.mlp = MLP(feat_dim, layers, units, bins, outscale=0.0, init=init, dtype=dtype, rngs=rngs)
 
     def __call__(self, feat: jax.Array) -> jax.Array:
         return self.mlp(feat)  # two-hot logits [..., bins]
@@ -108,9 +112,13 @@ class Imagined(NamedTuple):
     log_prob: jax.Array  # [H, N]
 
 
-def imagine(world_model: WorldModel, actor: Actor, start: LatentState, start_cont: jax.Array, horizon: int,
-            discount: float, bins: jax.Array, key: jax.Array) -> Imagined:
-    """Roll the prior forward `horizon` transitions from start states [N, ...] under the actor."""
+def imagine(world_model: WorldModel, actor: Actor, start: LatentState, start_cont: jax.Array, key: jax.Array, *,
+            horizon: int, discount: float, bin_values: jax.Array) -> Imagined:
+    """Roll the prior forward `horizon` transitions from start states [N, ...] under the actor.
+
+    start_cont [N]: the start states' continue flags; bin_values: the reward head's two-hot bin centres
+    (`twohot_bins`).
+    """
     sg = jax.lax.stop_gradient
 
     # A Python loop (unrolled under jit): the horizon is short, and unrolling lets XLA fuse across steps,
@@ -127,7 +135,7 @@ def imagine(world_model: WorldModel, actor: Actor, start: LatentState, start_con
         log_probs.append(log_prob)
     feat = jnp.stack(feats + [features(state)], 0)  # [H+1, N, F]
     entropy, log_prob = jnp.stack(entropies, 0), jnp.stack(log_probs, 0)  # [H, N]
-    reward = twohot_mean(world_model.reward_logits(feat[1:]), bins)  # [H, N]
+    reward = twohot_mean(world_model.reward_logits(feat[1:]), bin_values)  # [H, N]
     cont = jax.nn.sigmoid(world_model.cont_head(feat[1:])[..., 0])  # [H, N]
     disc = discount * cont
     # weight_t = prod_{j <= t} c_j * gamma^t (as the reference: cumprod(gamma * c) / gamma), with c_0 the start
@@ -138,29 +146,37 @@ def imagine(world_model: WorldModel, actor: Actor, start: LatentState, start_con
 
 
 def actor_loss(actor: Actor, world_model: WorldModel, critic: Critic, norm: ReturnNorm, start: LatentState,
-               start_cont: jax.Array, key: jax.Array, config: Config, reinforce: bool):
-    """Returns (loss, (imagined trajectory, lambda-returns, new return norm, metrics))."""
-    bins = twohot_bins(config.bins)
-    # imag_horizon counts states, the start included, as the reference's: imag_horizon - 1 transitions.
-    traj = imagine(world_model, actor, start, start_cont, config.imag_horizon - 1, config.discount, bins, key)
-    value = twohot_mean(critic(traj.feat), bins)  # [H+1, N]
-    returns = lambda_returns(traj.reward, traj.discount, value, config.lambda_)  # [H, N]
-    norm, scale = update_return_norm(norm, jax.lax.stop_gradient(returns), config.retnorm_decay)
+               start_cont: jax.Array, key: jax.Array, *, horizon: int, discount: float, lambda_: float,
+               return_norm_decay: float, entropy_scale: float, bins: int, reinforce: bool):
+    """Returns (loss, (imagined trajectory, lambda-returns, new return norm, metrics)).
+
+    horizon: imagined transitions from each start state; bins: the reward and value heads' two-hot bin count;
+    reinforce: REINFORCE with the normalised advantage, else the advantage's gradient through the dynamics.
+    """
+    bin_values = twohot_bins(bins)
+    traj = imagine(world_model, actor, start, start_cont, key, horizon=horizon, discount=discount,
+                   bin_values=bin_values)
+    value = twohot_mean(critic(traj.feat), bin_values)  # [H+1, N]
+    returns = lambda_returns(traj.reward, traj.discount, value, lambda_)  # [H, N]
+    norm, scale = update_return_norm(norm, jax.lax.stop_gradient(returns), return_norm_decay)
     sg = jax.lax.stop_gradient
     advantage = (returns - sg(value[:-1])) / sg(scale)
     objective = traj.log_prob * sg(advantage) if reinforce else advantage
-    loss = -jnp.mean(traj.weight * (objective + config.actor_entropy * traj.entropy))
+    loss = -jnp.mean(traj.weight * (objective + entropy_scale * traj.entropy))
     metrics = {"actor/loss": loss, "actor/entropy": jnp.mean(traj.entropy), "actor/return_scale": scale,
                "actor/imag_return": jnp.mean(returns), "actor/imag_reward": jnp.mean(traj.reward)}
     return loss, (traj, sg(returns), norm, metrics)
 
 
-def critic_loss(critic: Critic, slow_critic: Critic, feat: jax.Array, returns: jax.Array, weight: jax.Array,
-                config: Config):
-    """feat [H+1, N, F], returns [H, N], weight [H, N] (all without gradient) -> (loss, metrics)."""
-    bins = twohot_bins(config.bins)
+def critic_loss(critic: Critic, slow_critic: Critic, feat: jax.Array, returns: jax.Array, weight: jax.Array, *,
+                bins: int, slow_critic_reg: float):
+    """feat [H+1, N, F], returns [H, N], weight [H, N] (all without gradient) -> (loss, metrics).
+
+    bins: the value head's two-hot bin count; slow_critic_reg: the weight of the regulariser towards the slow
+    critic's values."""
+    bin_values = twohot_bins(bins)
     logits = critic(feat[:-1])
-    slow_target = jax.lax.stop_gradient(twohot_mean(slow_critic(feat[:-1]), bins))
-    loss = twohot_loss(logits, returns, bins) + config.slow_critic_reg * twohot_loss(logits, slow_target, bins)
+    slow_target = jax.lax.stop_gradient(twohot_mean(slow_critic(feat[:-1]), bin_values))
+    loss = twohot_loss(logits, returns, bin_values) + slow_critic_reg * twohot_loss(logits, slow_target, bin_values)
     loss = jnp.mean(weight * loss)
-    return loss, {"critic/loss": loss, "critic/value": jnp.mean(twohot_mean(logits, bins))}
+    return loss, {"critic/loss": loss, "critic/value": jnp.mean(twohot_mean(logits, bin_values))}

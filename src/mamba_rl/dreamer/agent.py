@@ -50,6 +50,57 @@ def _adam(lr: float, eps: float, clip: float) -> optax.GradientTransformation:
     return optax.chain(optax.clip_by_global_norm(clip), optax.adam(lr, eps=eps))
 
 
+def _gradient_step(loss_fn, params: dict, opt_state: optax.OptState, tx: optax.GradientTransformation):
+    """One optimiser step on loss_fn(params) -> (loss, aux); returns (aux, grads, new params, new optimiser state)."""
+    (_, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
+    updates, opt_state = tx.update(grads, opt_state, params)
+    return aux, grads, optax.apply_updates(params, updates), opt_state
+
+
+# ----- the run Config mapped to the modules' and losses' arguments (the only place that reads it for them) -----
+def _layer_kwargs(c: Config) -> dict:
+    return dict(init=c.init_scheme, dtype=jnp.dtype(c.compute_dtype))
+
+
+def world_model_kwargs(c: Config) -> dict:
+    """`WorldModel`'s hyperparameters (all but the shapes and rngs)."""
+    return dict(deter=c.deter, hidden=c.hidden, stoch=c.stoch, classes=c.classes, unimix=c.unimix,
+                encoder_layers=c.encoder_layers, encoder_units=c.encoder_units, head_layers=c.head_layers,
+                head_units=c.units, bins=c.bins, reward_head_input=c.reward_head_input,
+                reconstruction_window=c.reconstruction_window, cnn_depth=c.cnn_depth, conv_chunk=c.conv_chunk,
+                **_layer_kwargs(c))
+
+
+def actor_kwargs(c: Config) -> dict:
+    return dict(layers=c.head_layers, units=c.units, min_std=c.actor_min_std, max_std=c.actor_max_std,
+                unimix=c.unimix, **_layer_kwargs(c))
+
+
+def critic_kwargs(c: Config) -> dict:
+    return dict(layers=c.head_layers, units=c.units, bins=c.bins, **_layer_kwargs(c))
+
+
+def world_model_loss_kwargs(c: Config) -> dict:
+    return dict(loss_indices=c.wm_indices, reward_index_fraction=c.wm_reward_indices, kl_steps=c.kl_steps,
+                free_bits=c.free_bits, dyn_scale=c.dyn_scale, rep_scale=c.rep_scale, bins=c.bins,
+                reconstruction_pairing=c.reconstruction_pairing, scan_unroll=c.scan_unroll)
+
+
+def uses_reinforce(c: Config, discrete: bool) -> bool:
+    return c.actor_grad == "reinforce" or (c.actor_grad == "auto" and discrete)
+
+
+def actor_loss_kwargs(c: Config, discrete: bool) -> dict:
+    # imag_horizon counts states, the start included, as the reference's: imag_horizon - 1 transitions
+    return dict(horizon=c.imag_horizon - 1, discount=c.discount, lambda_=c.lambda_,
+                return_norm_decay=c.retnorm_decay, entropy_scale=c.actor_entropy, bins=c.bins,
+                reinforce=uses_reinforce(c, discrete))
+
+
+def critic_loss_kwargs(c: Config) -> dict:
+    return dict(bins=c.bins, slow_critic_reg=c.slow_critic_reg)
+
+
 class DreamerAgent:
     """MAMBA / Dreamer agent for a vector observation of `obs_dim` and `action_dim` actions.
 
@@ -61,7 +112,7 @@ class DreamerAgent:
                  image_shape: tuple[int, int, int] | None = None):
         self.config, self.obs_dim, self.action_dim, self.discrete = config, obs_dim, action_dim, discrete
         self.image_shape = None if image_shape is None else tuple(int(n) for n in image_shape)
-        self.reinforce = config.actor_grad == "reinforce" or (config.actor_grad == "auto" and discrete)
+        self.reinforce = uses_reinforce(config, discrete)
         # The graphs from abstract modules; the initial values in ONE compiled call (built eagerly, each parameter's
         # initialiser compiles on its own: ~100 small compiles; the values are bit-identical either way). The seed
         # is an argument, not a constant, so that seeds of one config share the compiled program.
@@ -81,9 +132,9 @@ class DreamerAgent:
     def _modules(self, seed: int | jax.Array) -> tuple[WorldModel, Actor, Critic]:
         c, rngs = self.config, nnx.Rngs(jax.random.key(seed))
         feat_dim = c.stoch * c.classes + c.deter
-        world_model = WorldModel(self.obs_dim, self.action_dim, c, self.image_shape, rngs=rngs)
-        actor = Actor(feat_dim, self.action_dim, self.discrete, c, rngs=rngs)
-        critic = Critic(feat_dim, c, rngs=rngs)
+        world_model = WorldModel(self.obs_dim, self.action_dim, self.image_shape, **world_model_kwargs(c), rngs=rngs)
+        actor = Actor(feat_dim, self.action_dim, self.discrete, **actor_kwargs(c), rngs=rngs)
+        critic = Critic(feat_dim, **critic_kwargs(c), rngs=rngs)
         return world_model, actor, critic
 
     # ----- state -----
@@ -145,11 +196,10 @@ class DreamerAgent:
         sg = jax.lax.stop_gradient
 
         def wm_loss_fn(params):
-            return world_model_loss(self.world_model(params), batch, wm_key, c)
+            return world_model_loss(self.world_model(params), batch, wm_key, **world_model_loss_kwargs(c))
 
-        (_, (posterior, wm_metrics)), wm_grads = jax.value_and_grad(wm_loss_fn, has_aux=True)(state.world_model)
-        wm_updates, wm_opt = self.wm_tx.update(wm_grads, state.world_model_opt, state.world_model)
-        wm_params = optax.apply_updates(state.world_model, wm_updates)
+        (posterior, wm_metrics), wm_grads, wm_params, wm_opt = _gradient_step(
+            wm_loss_fn, state.world_model, state.world_model_opt, self.wm_tx)
 
         # Imagination starts: M posterior states per sequence (L random indices for MAMBA, all for Dreamer).
         index = sample_indices(start_key, batch.mask, c.imag_starts)  # [B, M]
@@ -162,21 +212,19 @@ class DreamerAgent:
 
         def actor_loss_fn(params):
             return actor_loss(self.actor(params), frozen_wm, critic, state.return_norm, start, start_cont,
-                              actor_key, c, self.reinforce)
+                              actor_key, **actor_loss_kwargs(c, self.discrete))
 
-        (_, (traj, returns, return_norm, actor_metrics)), actor_grads = jax.value_and_grad(
-            actor_loss_fn, has_aux=True)(state.actor)
-        actor_updates, actor_opt = self.actor_tx.update(actor_grads, state.actor_opt, state.actor)
-        actor_params = optax.apply_updates(state.actor, actor_updates)
+        (traj, returns, return_norm, actor_metrics), actor_grads, actor_params, actor_opt = _gradient_step(
+            actor_loss_fn, state.actor, state.actor_opt, self.actor_tx)
 
         slow_critic = self.critic(state.slow_critic)
 
         def critic_loss_fn(params):
-            return critic_loss(self.critic(params), slow_critic, sg(traj.feat), returns, traj.weight, c)
+            return critic_loss(self.critic(params), slow_critic, sg(traj.feat), returns, traj.weight,
+                               **critic_loss_kwargs(c))
 
-        (_, critic_metrics), critic_grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(state.critic)
-        critic_updates, critic_opt = self.critic_tx.update(critic_grads, state.critic_opt, state.critic)
-        critic_params = optax.apply_updates(state.critic, critic_updates)
+        critic_metrics, critic_grads, critic_params, critic_opt = _gradient_step(
+            critic_loss_fn, state.critic, state.critic_opt, self.critic_tx)
         fraction = c.slow_critic_fraction
         slow_params = jax.tree_util.tree_map(lambda s, f: (1 - fraction) * s + fraction * f,
                                              state.slow_critic, critic_params)
