@@ -289,9 +289,7 @@ class Trainer:
         step budget (not below the env steps already done)."""
         run_dir = Path(run_dir)
         check_run_dir(run_dir)
-        saved = read_run_config(run_dir)
-        config = saved if steps is None else dataclasses.replace(saved, steps=steps)
-        check_resumable(run_dir, saved, config)
+        saved, config = resumed_config(run_dir, steps)
         if config != saved:
             (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
         return cls(config, run_dir, resuming=True, progress=progress)
@@ -654,8 +652,21 @@ def open_trainer(config: Config | int | None, run_dir: str | Path, resume: bool 
         if not isinstance(config, Config):
             raise TypeError(f"a new run needs a Config, got {type(config).__name__}")
         return Trainer.new(config, run_dir, progress=progress)
-    steps = config if isinstance(config, int) or config is None else config.steps
-    return Trainer.resume(run_dir, steps=steps, progress=progress)
+    return Trainer.resume(run_dir, steps=requested_steps(config), progress=progress)
+
+
+def resumed_config(run_dir: Path, steps: int | None) -> tuple[Config, Config]:
+    """(saved, resumed): the config saved in `run_dir`, and the same with the new step budget `steps` (None keeps
+    it), checked by `check_resumable`."""
+    saved = read_run_config(run_dir)
+    config = saved if steps is None else dataclasses.replace(saved, steps=steps)
+    check_resumable(run_dir, saved, config)
+    return saved, config
+
+
+def requested_steps(requested: Config | int | None) -> int | None:
+    """The step budget a resume asks for: an int, a Config's `steps`, or None (keep the saved budget)."""
+    return requested if isinstance(requested, int) or requested is None else requested.steps
 
 
 def check_resumable(run_dir: Path, saved: Config, config: Config) -> None:

@@ -44,8 +44,8 @@ from mamba_rl.checkpoint import Checkpointer, CheckpointError
 from mamba_rl.config import Config, ConfigError, canonical_env_key
 from mamba_rl.envs.registry import UserEnvironmentError, make_functional, make_vector
 from mamba_rl.evaluate import HELD_OUT_SEED, EvalResult
-from mamba_rl.run_setup import make_env, read_run_config
 from mamba_rl.logger import RunLogger, cut_metrics
+from mamba_rl.run_setup import make_env
 
 CHUNK_ITERATIONS = 10  # iterations per compiled call at most (fewer when evaluations are due more often)
 
@@ -272,14 +272,12 @@ class BaselineTrainer:
     def __init__(self, config: Config | int | None, run_dir: str | Path, resume: bool = False,
                  progress: bool | str = True):
         """As ``train.Trainer``: with resume=True, config is None (keep the saved one) or a new step budget."""
-        from mamba_rl.train import StopSignals, _resumed_config, check_resumable
+        from mamba_rl.train import StopSignals, requested_steps, resumed_config
 
         self.run_dir, self.progress = Path(run_dir), progress
         self._stop = StopSignals()  # installed while `train` runs
-        if resume:
-            saved = read_run_config(self.run_dir)
-            config = _resumed_config(saved, config)
-            check_resumable(self.run_dir, saved, config)  # a checkpoint there, a budget not below what was done
+        if resume:  # a checkpoint there, a budget not below what was done
+            config = resumed_config(self.run_dir, requested_steps(config))[1]
         elif (self.run_dir / "config.json").exists():
             raise FileExistsError(f"{self.run_dir} already holds a run; pass --resume to continue it or choose "
                                   f"another --logdir")
