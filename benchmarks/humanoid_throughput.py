@@ -61,7 +61,7 @@ def mujoco_raw_runner(actions: np.ndarray) -> Callable[[], None]:
     """One repeat of the bare MuJoCo loop (see the module docstring) over ``actions``."""
     import mujoco
 
-    from mamba_rl.envs.humanoid_dir import FRAME_SKIP, RESET_NOISE_SCALE, humanoid_model_path
+    from mamba_rl.envs.families.humanoid_dir.env import FRAME_SKIP, RESET_NOISE_SCALE, humanoid_model_path
 
     model = mujoco.MjModel.from_xml_path(humanoid_model_path())
     data = mujoco.MjData(model)
@@ -114,7 +114,7 @@ def main() -> None:
 
     import gymnasium
 
-    from mamba_rl.envs.humanoid_dir import HumanoidDir
+    from mamba_rl.envs.families.humanoid_dir.env import HumanoidDir
     from mamba_rl.envs.meta import MetaEpisode
 
     actions = np.random.default_rng(0).uniform(-1.0, 1.0, size=(args.steps, 17)).astype(np.float32)

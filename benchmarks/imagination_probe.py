@@ -27,10 +27,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mamba_rl.config import canonical_env_key
+from mamba_rl.config import env_family
 from mamba_rl.dreamer.dists import symexp, twohot_bins, twohot_mean
 from mamba_rl.dreamer.rssm import LatentState, features
-from mamba_rl.envs.point_robot import STEP_SCALE, PointRobotNavigation, PointRobotTask
+from mamba_rl.envs.families.prn.env import STEP_SCALE, PointRobotNavigation, PointRobotTask
 from mamba_rl.evaluate import load_policy
 
 from learning_diagnostics import emit  # benchmarks/, beside this file
@@ -43,7 +43,7 @@ def probe(run_dir: Path, checkpoint: str = "latest", recent: int = 600, sequence
     config = agent.config
     world_model, actor, critic = (agent.world_model(state.world_model), agent.actor(state.actor),
                                   agent.critic(state.critic))
-    if canonical_env_key(config.env_id) != "PRN":
+    if env_family(config.env_id) != "PRN":
         raise SystemExit(f"the probe knows PRN's dynamics only; {run_dir} trained on {config.env_id}")
     env = PointRobotNavigation(**config.env_kwargs)
     length = env.sub_episode_length

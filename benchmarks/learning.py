@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mamba_rl.config import make_config, parse_overrides
-from mamba_rl.envs.point_robot import prn_reference_policy, prn_reference_policy_init
+from mamba_rl.envs.families.prn.policy import prn_reference_policy, prn_reference_policy_init
 from mamba_rl.evaluate import HELD_OUT_SEED, run_meta_episodes
 from mamba_rl.run_setup import make_env
 from mamba_rl.logger import read_metrics

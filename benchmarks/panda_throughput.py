@@ -67,7 +67,7 @@ def stock_mesh_render() -> Callable[[], object]:
     from panda_gym.envs.robots.panda import Panda
     from panda_gym.pybullet import PyBullet
 
-    from mamba_rl.envs import panda_reacher as pr
+    from mamba_rl.envs.families.panda_reacher import env as pr
 
     sim = PyBullet(render_mode="rgb_array", renderer="Tiny")
     Panda(sim, block_gripper=True, base_position=np.array(pr.ROBOT_BASE_POSITION), control_type="ee").reset()
@@ -91,7 +91,7 @@ def main() -> None:
     from panda_gym.envs import PandaReachEnv
 
     from mamba_rl.envs.meta import MetaEpisode
-    from mamba_rl.envs.panda_reacher import PandaReacher
+    from mamba_rl.envs.families.panda_reacher.env import PandaReacher
 
     actions = np.random.default_rng(0).uniform(-1, 1, (args.steps, 3)).astype(np.float32)
     envs = {

@@ -38,8 +38,8 @@ from pathlib import Path
 import numpy as np
 
 from mamba_rl.envs.meta import MetaEpisode
-from mamba_rl.envs.reacher import FAST_RENDER, STOCK_RENDER, ReacherN, RenderSettings, TopCamera
-from mamba_rl.envs.visual_reacher import VisualReacher
+from mamba_rl.envs.families.reacher.env import FAST_RENDER, STOCK_RENDER, ReacherN, RenderSettings, TopCamera
+from mamba_rl.envs.families.visual_reacher.env import VisualReacher
 
 RESULTS = Path(__file__).resolve().parent / "results"
 TARGET_FRAMES_PER_S = 200

@@ -23,7 +23,7 @@ import jax
 from mamba_rl.baselines.rl2 import RL2, RL2Config
 from mamba_rl.baselines.varibad import VariBAD, VariBADConfig
 from mamba_rl.baselines.rollout import collect
-from mamba_rl.envs.point_robot import PointRobotNavigation
+from mamba_rl.envs.families.prn.env import PointRobotNavigation
 
 sys.path.insert(0, str(Path(__file__).parent))
 from throughput import cpu_name  # noqa: E402

@@ -16,7 +16,7 @@ import os
 import time
 from pathlib import Path
 
-from mamba_rl.envs.humanoid_policy import reference_policy_returns
+from mamba_rl.envs.families.humanoid_dir.policy import reference_policy_returns
 
 
 def main() -> None:
@@ -31,7 +31,7 @@ def main() -> None:
     totals = returns.sum(-1)
     report = {
         "env": "mamba_rl/HumanoidDir-v0",
-        "policy": "mamba_rl.envs.humanoid_policy.HumanoidReferencePolicy (LQR standing controller; does not walk)",
+        "policy": "mamba_rl.envs.families.humanoid_dir.policy.HumanoidReferencePolicy (LQR standing controller; does not walk)",
         "num_tasks": args.num_tasks,
         "seed": args.seed,
         "return_mean": float(totals.mean()),

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mamba_rl.envs.panda_policy import reference_policy_returns
+from mamba_rl.envs.families.panda_reacher.policy import reference_policy_returns
 
 
 def main() -> None:
@@ -32,7 +32,7 @@ def main() -> None:
     totals = returns.sum(-1)
     report = {
         "env": "mamba_rl/PandaReacher-v0",
-        "policy": "mamba_rl.envs.panda_policy.PandaReferencePolicy (reads the end-effector position: privileged)",
+        "policy": "mamba_rl.envs.families.panda_reacher.policy.PandaReferencePolicy (reads the end-effector position: privileged)",
         "num_tasks": args.num_tasks,
         "seed": args.seed,
         "return_mean": float(totals.mean()),

@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from mamba_rl.envs.meta import MetaEpisode
-from mamba_rl.envs.reacher_policy import ReacherReferencePolicy, reference_policy_returns
+from mamba_rl.envs.families.reacher.policy import ReacherReferencePolicy, reference_policy_returns
 from mamba_rl.envs.scripted import scripted_returns
-from mamba_rl.envs.visual_reacher import VisualReacher
+from mamba_rl.envs.families.visual_reacher.env import VisualReacher
 
 RESULTS = Path(__file__).resolve().parent / "results"
 TASK_SEED = 12345

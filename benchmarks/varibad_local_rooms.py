@@ -37,7 +37,7 @@ from mamba_rl.baselines.held_out import HeldOutEvaluator  # noqa: E402
 from mamba_rl.baselines.run import BASELINE_ENV_DEFAULTS  # noqa: E402
 from mamba_rl.baselines.trainer import resolve_functional_env  # noqa: E402
 from mamba_rl.envs.meta import MetaEpisodeFn  # noqa: E402
-from mamba_rl.envs.rooms import rooms_reference_policy, rooms_reference_policy_init  # noqa: E402
+from mamba_rl.envs.families.rooms.policy import rooms_reference_policy, rooms_reference_policy_init  # noqa: E402
 
 ENV = "Rooms-4"
 PAPER_ROOMS4 = {"varibad": 14.1, "varibad_local": 88.1, "mamba": 136.7}  # the MAMBA paper's appendix table

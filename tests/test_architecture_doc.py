@@ -16,7 +16,7 @@ def named_paths(text: str) -> set[str]:
 
 
 def named_attributes(text: str) -> set[tuple[str, str]]:
-    """Every `module.ATTRIBUTE` such as `config.PRESETS` or `config.ENV_DEFAULTS`."""
+    """Every `module.ATTRIBUTE` such as `config.PRESETS` or `config.PRESET_ENV_DEFAULTS`."""
     return set(re.findall(r"`(config)\.([A-Z_]+)`", text))
 
 
@@ -24,7 +24,9 @@ def test_every_module_and_folder_the_architecture_page_names_exists():
     text = DOC.read_text()
     paths = named_paths(text)
     assert {"train.py", "dreamer/world_model.py", "envs/registry.py", "baselines/"} <= paths  # the parser works
-    missing = sorted(path for path in paths if not (PACKAGE / path).exists())
+    # tests/... is relative to the repository; a bare env.py / spec.py / ... is a family folder's (PRN's here)
+    missing = sorted(path for path in paths if not (PACKAGE / path).exists() and not (ROOT / path).exists()
+                     and not ("/" not in path and (PACKAGE / "envs" / "families" / "prn" / path).exists()))
     assert not missing, f"docs/architecture.md names modules that do not exist: {missing}"
 
 
@@ -39,9 +41,14 @@ def test_every_attribute_and_function_the_architecture_page_names_exists():
 
 
 def test_every_module_of_the_package_is_on_the_page():
+    """Every module outside baselines/, report/ and the family folders, and every family folder."""
     text = DOC.read_text()
     paths = named_paths(text)
+    families = PACKAGE / "envs" / "families"
     modules = [path.relative_to(PACKAGE).as_posix() for path in PACKAGE.rglob("*.py")
-               if path.name != "__init__.py" and path.parent.name not in ("baselines", "report")]
+               if path.name != "__init__.py" and path.parent.name not in ("baselines", "report")
+               and families not in path.parents]
+    modules += [folder.relative_to(PACKAGE).as_posix() + "/" for folder in families.iterdir()
+                if (folder / "spec.py").exists()]
     absent = sorted(module for module in modules if module not in paths)
-    assert not absent, f"modules missing from docs/architecture.md's map: {absent}"
+    assert not absent, f"modules and family folders missing from docs/architecture.md's map: {absent}"

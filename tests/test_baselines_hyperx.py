@@ -10,7 +10,7 @@ from flax import nnx
 from mamba_rl.baselines import HyperX, HyperXConfig
 from mamba_rl.baselines.belief import BeliefConfig, BeliefModel, Transitions
 from mamba_rl.baselines.hyperx import beliefs_after, bonus_weight, decoder_error, init_rnd, rnd_update
-from mamba_rl.envs.point_robot import PointRobotNavigation
+from mamba_rl.envs.families.prn.env import PointRobotNavigation
 
 SMALL_RND = dict(rnd_units=(32, 32), rnd_output_dim=16, rnd_embedding=8)
 

@@ -19,7 +19,7 @@ from mamba_rl.baselines.ppo import (
 from mamba_rl.baselines.recurrent_policy import Gaussian, _gru_scan, gru_cell, gru_unroll
 from mamba_rl.baselines.rl2 import RL2, RL2Config, policy_input
 from mamba_rl.baselines.rollout import collect
-from mamba_rl.envs.point_robot import PointRobotNavigation
+from mamba_rl.envs.families.prn.env import PointRobotNavigation
 
 
 def test_gae_matches_hand_computed_values_across_a_done():

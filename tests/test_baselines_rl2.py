@@ -13,7 +13,7 @@ from mamba_rl.baselines.held_out import HeldOutEvaluator
 from mamba_rl.baselines.rollout import PolicyObservation, action_features
 from mamba_rl.config import Config
 from mamba_rl.envs.core import FunctionalEnv
-from mamba_rl.envs.rooms import Rooms
+from mamba_rl.envs.families.rooms.env import Rooms
 from mamba_rl.evaluate import HELD_OUT_SEED, run_meta_episodes, task_set_hash
 from mamba_rl.run_setup import make_env
 

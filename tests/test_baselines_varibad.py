@@ -24,7 +24,7 @@ from mamba_rl.baselines.belief import (
     sample_meta_episodes,
 )
 from mamba_rl.baselines.rollout import first_observation
-from mamba_rl.envs.point_robot import PointRobotNavigation
+from mamba_rl.envs.families.prn.env import PointRobotNavigation
 
 TINY = BeliefConfig(latent_dim=2, hidden_dim=4, action_embedding=3, encoder_state_embedding=3, reward_embedding=2,
                     decoder_units=(5,), decoder_state_embedding=3, kl_weight=0.5, subsample_elbos=None,

@@ -239,7 +239,7 @@ def test_summary_title_keeps_its_brackets(capsys):
 
 _USER_ENV_SOURCE = '''
 import gymnasium
-from mamba_rl.envs.point_robot import PointRobotNavigation
+from mamba_rl.envs.families.prn.env import PointRobotNavigation
 from mamba_rl.envs.core import GymnasiumAdapter
 
 

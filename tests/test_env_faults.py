@@ -12,7 +12,7 @@ import pytest
 
 from mamba_rl.cli import main
 from mamba_rl.envs.core import GymnasiumAdapter
-from mamba_rl.envs.point_robot import PointRobotNavigation
+from mamba_rl.envs.families.prn.env import PointRobotNavigation
 
 TINY = ["--set", "env_kwargs.sub_episode_length=5", "--set", "env_kwargs.num_sub_episodes=2", "--set", "num_envs=2",
         "--set", "prefill_episodes=2000", "--set", "checkpoint_every=20", "--set", "tensorboard=false",

@@ -15,14 +15,8 @@ from env_checks import (
     mean_meta_episode_return,
     run_whole_meta_episode,
 )
-from mamba_rl.envs.escape_room import (
-    EscapeRoom,
-    EscapeRoomState,
-    EscapeRoomTask,
-    escape_room_reference_policy,
-    escape_room_reference_policy_init,
-    wall_crossings,
-)
+from mamba_rl.envs.families.escape_room.env import EscapeRoom, EscapeRoomState, EscapeRoomTask, wall_crossings
+from mamba_rl.envs.families.escape_room.policy import escape_room_reference_policy, escape_room_reference_policy_init
 from mamba_rl.envs.meta import MetaEpisodeFn
 from mamba_rl.envs.registry import make_functional, make_vector
 

@@ -1,4 +1,4 @@
-"""Tests for Humanoid-Dir (mamba_rl.envs.humanoid_dir): reward rules, the early end, the hidden direction,
+"""Tests for Humanoid-Dir (mamba_rl.envs.families.humanoid_dir.env): reward rules, the early end, the hidden direction,
 seeding, registration, the missing extra, the scripted policy and a tiny training run."""
 
 import builtins
@@ -14,8 +14,8 @@ import gymnasium  # noqa: E402
 
 from env_checks import assert_seeding_reproduces, check_registered_env, render_registered_env  # noqa: E402
 from mamba_rl.envs import MetaEpisode, make_vector  # noqa: E402
-from mamba_rl.envs.humanoid_dir import HumanoidDir, is_upright, sample_direction  # noqa: E402
-from mamba_rl.envs.humanoid_policy import HumanoidReferencePolicy, reference_policy_returns  # noqa: E402
+from mamba_rl.envs.families.humanoid_dir.env import HumanoidDir, is_upright, sample_direction  # noqa: E402
+from mamba_rl.envs.families.humanoid_dir.policy import HumanoidReferencePolicy, reference_policy_returns  # noqa: E402
 from mamba_rl.envs.registry import list_envs  # noqa: E402
 
 ZERO = np.zeros(17, np.float32)

@@ -9,7 +9,7 @@ import pytest
 from mamba_rl.envs import list_envs, make_functional, make_vector
 from mamba_rl.envs.core import FunctionalEnv, GymnasiumAdapter, MetaEnv, check_meta_env
 from mamba_rl.envs.meta import MetaEpisode, MetaEpisodeFn
-from mamba_rl.envs.point_robot import PointRobotNavigation, PointRobotTask
+from mamba_rl.envs.families.prn.env import PointRobotNavigation, PointRobotTask
 from mamba_rl.envs.vector import FunctionalVectorEnv, GymnasiumVectorEnv
 
 KEY = jax.random.key(0)

@@ -1,4 +1,4 @@
-"""Tests for Panda Reacher (mamba_rl.envs.panda_reacher): reward rule, goals, success cue, hidden goal, seeding,
+"""Tests for Panda Reacher (mamba_rl.envs.families.panda_reacher.env): reward rule, goals, success cue, hidden goal, seeding,
 MetaEpisode over images, independent instances, the missing extra, and the scripted reference policy."""
 
 import builtins
@@ -12,11 +12,12 @@ pytest.importorskip("panda_gym")
 pytest.importorskip("pybullet")
 
 from env_checks import assert_seeding_reproduces, check_registered_env  # noqa: E402
-from mamba_rl.envs import make_vector, panda_reacher  # noqa: E402
+from mamba_rl.envs import make_vector  # noqa: E402
+from mamba_rl.envs.families.panda_reacher import env as panda_reacher  # noqa: E402
 from mamba_rl.envs.meta import MetaEpisode  # noqa: E402
 from mamba_rl.envs.observations import IMAGE_KEY, VECTOR_KEY  # noqa: E402
-from mamba_rl.envs.panda_policy import reference_policy_returns  # noqa: E402
-from mamba_rl.envs.panda_reacher import (  # noqa: E402
+from mamba_rl.envs.families.panda_reacher.policy import reference_policy_returns  # noqa: E402
+from mamba_rl.envs.families.panda_reacher.env import (  # noqa: E402
     GOAL_CENTRE,
     GOAL_CIRCLE_RADIUS,
     NO_SUCCESS_COLOUR,
@@ -26,7 +27,7 @@ from mamba_rl.envs.panda_reacher import (  # noqa: E402
     sample_goal,
 )
 from mamba_rl.envs.registry import list_envs  # noqa: E402
-from mamba_rl.viz.panda_picture import draw  # noqa: E402
+from mamba_rl.envs.families.panda_reacher.picture import draw  # noqa: E402
 
 ZERO = np.zeros(3, np.float32)
 SCENE_ROWS = 60  # of 64: the bottom 4 rows are the status bar

@@ -15,13 +15,8 @@ from env_checks import (
     mean_meta_episode_return,
 )
 from mamba_rl.envs.core import GymnasiumAdapter
-from mamba_rl.envs.point_robot import (
-    PointRobotNavigation,
-    PointRobotState,
-    PointRobotTask,
-    prn_reference_policy,
-    prn_reference_policy_init,
-)
+from mamba_rl.envs.families.prn.env import PointRobotNavigation, PointRobotState, PointRobotTask
+from mamba_rl.envs.families.prn.policy import prn_reference_policy, prn_reference_policy_init
 
 KEY = jax.random.key(0)
 UP_GOAL = PointRobotTask(goal=jnp.array([0.0, 1.0]))

@@ -1,4 +1,4 @@
-"""Tests for Reacher-N (mamba_rl.envs.reacher): reward rules, tasks, seeding, registration, missing extra, picture."""
+"""Tests for Reacher-N (mamba_rl.envs.families.reacher.env): reward rules, tasks, seeding, registration, missing extra, picture."""
 
 import builtins
 import math
@@ -15,15 +15,15 @@ from env_checks import (  # noqa: E402
     run_whole_meta_episode,
 )
 from mamba_rl.envs import make_vector  # noqa: E402
-from mamba_rl.envs.reacher import GOAL_DISC_RADIUS, START_JOINT_ANGLES, ReacherN, sample_goals  # noqa: E402
-from mamba_rl.envs.reacher_policy import (  # noqa: E402
+from mamba_rl.envs.families.reacher.env import GOAL_DISC_RADIUS, START_JOINT_ANGLES, ReacherN, sample_goals  # noqa: E402
+from mamba_rl.envs.families.reacher.policy import (  # noqa: E402
     ReacherReferencePolicy,
     forward_kinematics,
     inverse_kinematics,
     reference_policy_returns,
 )
 from mamba_rl.envs.registry import list_envs, make_functional  # noqa: E402
-from mamba_rl.viz.physics_pictures import draw_physics_meta_episode  # noqa: E402
+from mamba_rl.viz.trajectories import draw_scripted_meta_episode  # noqa: E402
 
 ZERO = np.zeros(2, np.float32)
 
@@ -181,7 +181,7 @@ def test_inverse_kinematics_round_trips():
 
 def test_picture_runs_the_scripted_meta_episode(tmp_path):
     """`envs --show Reacher-2`: the picture's rollout scores what the MetaEpisode rollout scores on that task."""
-    result = draw_physics_meta_episode("mamba_rl/Reacher2-v0", 8, tmp_path / "reacher2.png")
+    result = draw_scripted_meta_episode("mamba_rl/Reacher2-v0", 8, tmp_path / "reacher2.png")
     assert result["path"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and result["seed"] == 8
     expected = reference_policy_returns(2, num_tasks=1, seed=8)[0]  # its first task is the picture's task
     np.testing.assert_allclose(result["sub_episode_returns"], expected, rtol=1e-9)

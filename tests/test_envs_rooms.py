@@ -19,15 +19,8 @@ from env_checks import (
 )
 from mamba_rl.envs.meta import MetaEpisodeFn
 from mamba_rl.envs.registry import make_functional, make_vector
-from mamba_rl.envs.rooms import (
-    Rooms,
-    RoomsState,
-    RoomsTask,
-    goal_cells,
-    is_floor,
-    rooms_reference_policy,
-    rooms_reference_policy_init,
-)
+from mamba_rl.envs.families.rooms.env import Rooms, RoomsState, RoomsTask, goal_cells, is_floor
+from mamba_rl.envs.families.rooms.policy import rooms_reference_policy, rooms_reference_policy_init
 
 KEY = jax.random.key(0)
 STAY, UP, RIGHT, DOWN, LEFT = range(5)

@@ -8,7 +8,7 @@ import pytest
 from env_checks import assert_seeding_reproduces
 from mamba_rl.envs.core import FunctionalEnv, GymnasiumAdapter
 from mamba_rl.envs.meta import MetaEpisodeFn
-from mamba_rl.envs.point_robot import PointRobotNavigation
+from mamba_rl.envs.families.prn.env import PointRobotNavigation
 from mamba_rl.envs.vector import FunctionalVectorEnv, GymnasiumVectorEnv
 
 T, K, N = 5, 2, 3

@@ -1,4 +1,4 @@
-"""Tests for the visual Reacher (mamba_rl.envs.visual_reacher) and the reacher's fast top camera (reacher.TopCamera)."""
+"""Tests for the visual Reacher (mamba_rl.envs.families.visual_reacher.env) and the reacher's fast top camera (reacher.TopCamera)."""
 
 import numpy as np
 import pytest
@@ -10,11 +10,11 @@ import gymnasium  # noqa: E402
 from env_checks import assert_seeding_reproduces, check_registered_env, run_whole_meta_episode  # noqa: E402
 from mamba_rl.envs import make_vector  # noqa: E402
 from mamba_rl.envs.meta import MetaEpisode  # noqa: E402
-from mamba_rl.envs.reacher import FAST_RENDER, STOCK_RENDER, ReacherN, TopCamera  # noqa: E402
-from mamba_rl.envs.reacher_policy import reference_policy_returns  # noqa: E402
+from mamba_rl.envs.families.reacher.env import FAST_RENDER, STOCK_RENDER, ReacherN, TopCamera  # noqa: E402
+from mamba_rl.envs.families.reacher.policy import reference_policy_returns  # noqa: E402
 from mamba_rl.envs.registry import canonical_id, list_envs  # noqa: E402
-from mamba_rl.envs.visual_reacher import VisualReacher  # noqa: E402
-from mamba_rl.viz.physics_pictures import draw_physics_meta_episode  # noqa: E402
+from mamba_rl.envs.families.visual_reacher.env import VisualReacher  # noqa: E402
+from mamba_rl.viz.trajectories import draw_scripted_meta_episode  # noqa: E402
 
 POSES = [(0.0, 0.0), (np.pi / 2, 0.0), (0.3, 1.2), (2.0, -2.5), (-1.0, 0.2), (3.0, 2.7)]  # shoulder, wrist
 
@@ -176,7 +176,7 @@ def test_fast_render_settings_keep_the_view():
 
 def test_picture_and_scripted_policy_on_the_exposed_state(tmp_path):
     """The visual picture's return = Reacher-1's first two sub-episodes on the same task (same physics, policy)."""
-    result = draw_physics_meta_episode("mamba_rl/VisualReacher-v0", 5, tmp_path / "visual.png")
+    result = draw_scripted_meta_episode("mamba_rl/VisualReacher-v0", 5, tmp_path / "visual.png")
     assert result["path"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     state_returns = reference_policy_returns(1, num_tasks=1, seed=5)[0]  # its first task is the same draw
     np.testing.assert_allclose(result["sub_episode_returns"], state_returns[:2], rtol=1e-9)

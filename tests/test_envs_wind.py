@@ -14,14 +14,10 @@ from env_checks import (
     mean_meta_episode_return,
     run_whole_meta_episode,
 )
-from mamba_rl.envs.point_robot import (
-    PointRobotNavigation,
-    PointRobotState,
-    PointRobotTask,
-    prn_reference_policy,
-    prn_reference_policy_init,
-)
-from mamba_rl.envs.point_robot_wind import PointRobotWind, prn_wind_reference_policy
+from mamba_rl.envs.families.prn.env import PointRobotNavigation, PointRobotState, PointRobotTask
+from mamba_rl.envs.families.prn.policy import prn_reference_policy, prn_reference_policy_init
+from mamba_rl.envs.families.prn_wind.env import PointRobotWind
+from mamba_rl.envs.families.prn_wind.policy import prn_wind_reference_policy
 from mamba_rl.envs.registry import make_functional, make_vector
 
 KEY = jax.random.key(0)

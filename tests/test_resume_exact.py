@@ -14,7 +14,7 @@ import pytest
 from mamba_rl.checkpoint import Checkpointer
 from mamba_rl.config import make_config
 from mamba_rl.envs.meta import MetaEpisodeFn
-from mamba_rl.envs.point_robot import PointRobotNavigation
+from mamba_rl.envs.families.prn.env import PointRobotNavigation
 from mamba_rl.envs.vector import FunctionalVectorEnv
 from mamba_rl.logger import RunLogger, cut_metrics, read_metrics
 from mamba_rl.replay import MetaEpisodeReplay

@@ -12,7 +12,7 @@ from mamba_rl.config import make_config
 from mamba_rl.dreamer.agent import DreamerAgent
 from mamba_rl.dreamer.dists import twohot_bins, twohot_mean
 from mamba_rl.dreamer.rssm import LatentState, features
-from mamba_rl.envs.rooms import MOVES, ROOM_SIZE, is_floor, map_width
+from mamba_rl.envs.families.rooms.env import MOVES, ROOM_SIZE, is_floor, map_width
 from mamba_rl.evaluate import Policy
 from mamba_rl.viz.rooms_belief import (
     STAY,

@@ -9,7 +9,7 @@ import pytest
 
 from mamba_rl.cli import main
 from mamba_rl.envs.meta import MetaEpisodeFn
-from mamba_rl.envs.point_robot import prn_reference_policy, prn_reference_policy_init
+from mamba_rl.envs.families.prn.policy import prn_reference_policy, prn_reference_policy_init
 from mamba_rl.envs.registry import make_functional
 from mamba_rl.viz import plot_meta_episode, scripted_env_ids, scripted_meta_episode
 

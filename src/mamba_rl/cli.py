@@ -296,20 +296,14 @@ ENVS_NOTE = ("Any registered Gymnasium id whose env implements sample_task(rng) 
 
 def _show_meta_episode(args: argparse.Namespace) -> int:
     """`envs --show ID`: the picture of the scripted policy's meta-episode on one held-out task."""
-    from mamba_rl.envs.registry import canonical_id
-    from mamba_rl.viz import plot_meta_episode, scripted_meta_episode
-    from mamba_rl.viz.physics_pictures import draw_physics_meta_episode, has_physics_picture
+    from mamba_rl.viz.trajectories import draw_scripted_meta_episode
 
     seed = 0 if args.seed is None else args.seed
     if args.output is not None and args.out is not None:
         raise ValueError("give --output FILE or --out DIR, not both")
     output = args.output or Path(args.out or DEFAULT_PICTURES_DIR) / f"{args.show.replace('/', '_')}_meta_episode.png"
-    if has_physics_picture(canonical_id(args.show)):
-        episode = draw_physics_meta_episode(canonical_id(args.show), seed, output)
-        path = episode["path"]
-    else:
-        episode = scripted_meta_episode(args.show, seed=seed)
-        path = plot_meta_episode(episode, output)
+    episode = draw_scripted_meta_episode(args.show, seed, output)
+    path = episode["path"]
     sub_returns = [round(float(r), 2) for r in episode["sub_episode_returns"]]
     if args.json:
         print(json.dumps({"id": args.show, "seed": episode["seed"], "path": str(path),

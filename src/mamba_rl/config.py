@@ -3,7 +3,7 @@
 A `Config` is a frozen dataclass; every field carries a one-line meaning in its metadata (shown by
 `mamba-rl train --help-config`). `make_config(preset, env_id, overrides)` applies, in order: the defaults below
 (the DreamerV3 / MAMBA reference values; README, "What MAMBA is here"), the per-environment defaults of the reference
-configs, the preset, the preset's per-family settings (`PRESET_ENV_DEFAULTS`), then the user's overrides, and
+configs (each family's `training_defaults`, envs/families/<name>/spec.py), the preset, the preset's per-family settings (`PRESET_ENV_DEFAULTS`), then the user's overrides, and
 validates the result. `load_config_file` reads overrides from a JSON or YAML file (`mamba-rl train --config`).
 """
 
@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -145,24 +144,6 @@ class ConfigError(ValueError):
     """A config that cannot work: names the field and the allowed values."""
 
 
-# Per-environment defaults from the reference configs (README, "What MAMBA is here"). The horizon schedule follows each
-# reference config: `initial_wm_horizon` equal to the whole meta-episode (PRN, PRN-Wind, Escape Room) means no
-# schedule; elsewhere H' grows from 50 over the reference's `reach_wm_horizon_limit`, which counts its doubled
-# step counter, so half of it in real env steps (5e6 -> 2.5M; Humanoid-Dir 15e6 -> 7.5M).
-_NO_SCHEDULE = dict(wm_horizon_steps=0)
-_PHYSICS_LR = dict(model_lr=2e-4, actor_lr=6e-5, critic_lr=6e-5)
-ENV_DEFAULTS: dict[str, dict[str, Any]] = {
-    "PRN": dict(train_ratio=0.01, imag_horizon=2, encoder_layers=4, **_NO_SCHEDULE),
-    "PRN-Wind": dict(train_ratio=0.2, imag_horizon=10, encoder_layers=4, **_NO_SCHEDULE),
-    "EscapeRoom": dict(train_ratio=0.2, imag_horizon=10, encoder_layers=4, **_NO_SCHEDULE),
-    "Rooms": dict(train_ratio=0.1, imag_horizon=2, encoder_layers=4, wm_horizon_steps=2_500_000),
-    "Reacher": dict(train_ratio=0.03, encoder_layers=2, wm_horizon_steps=2_500_000, **_PHYSICS_LR),
-    "VisualReacher": dict(train_ratio=0.03, encoder_layers=2, wm_horizon_steps=2_500_000, **_PHYSICS_LR),
-    "PandaReacher": dict(train_ratio=0.06, encoder_layers=2, wm_horizon_steps=2_500_000, **_PHYSICS_LR),
-    # The reference gives no Humanoid-Dir train ratio; Reacher's is used (README, deviations).
-    "HumanoidDir": dict(train_ratio=0.03, encoder_layers=2, wm_horizon_steps=7_500_000, **_PHYSICS_LR),
-}
-
 PRESETS: dict[str, dict[str, Any]] = {
     # MAMBA: full meta-episodes, L random indices, horizon schedule, reward and time in the observation.
     "mamba": dict(sampling="full"),
@@ -211,13 +192,21 @@ PRESET_ENV_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
-def canonical_env_key(env_id: str) -> str:
-    """The ENV_DEFAULTS key of an id or alias: 'mamba_rl/PRN-v0' and 'PRN' -> 'PRN'; 'Rooms-3' and
-    'mamba_rl/Rooms3-v0' -> 'Rooms' (likewise Reacher-N)."""
-    name = env_id.split("/")[-1]
-    name = name.rsplit("-v", 1)[0] if re.search(r"-v\d+$", name) else name
-    family = re.fullmatch(r"(Rooms|Reacher)-?\d*", name)
-    return family.group(1) if family else name
+def env_family(env_id: str) -> str | None:
+    """The family name of a built-in id or alias ('Rooms-3' -> 'Rooms'), the key of the per-family settings
+    (``PRESET_ENV_DEFAULTS``, the baselines'); None for any other id."""
+    from mamba_rl.envs.registry import family_of  # the env stack, only once a config is made
+
+    family = family_of(env_id)
+    return None if family is None else family.name
+
+
+def env_defaults(env_id: str) -> dict[str, Any]:
+    """The run config's settings for ``env_id``'s family (its ``spec.py``: the reference's per-environment config)."""
+    from mamba_rl.envs.registry import family_of
+
+    family = family_of(env_id)
+    return {} if family is None else dict(family.training_defaults)
 
 
 def parse_value(name: str, text: str) -> Any:
@@ -292,9 +281,9 @@ def make_config(preset: str = "mamba", env_id: str = "PRN", overrides: dict[str,
     if not isinstance(env_id, str) or not env_id.strip():
         raise ConfigError(f"env_id must be an environment id (see `mamba-rl envs`), got {env_id!r}")
     values: dict[str, Any] = {"env_id": env_id, "preset": preset}
-    values.update(ENV_DEFAULTS.get(canonical_env_key(env_id), {}))
+    values.update(env_defaults(env_id))
     values.update(PRESETS[preset])
-    values.update(PRESET_ENV_DEFAULTS.get(preset, {}).get(canonical_env_key(env_id), {}))
+    values.update(PRESET_ENV_DEFAULTS.get(preset, {}).get(env_family(env_id), {}))
     overrides = dict(overrides or {})
     for name in MAPPING_FIELDS:  # merged into the preset's mapping, key by key
         if name in overrides and not isinstance(overrides[name], dict):

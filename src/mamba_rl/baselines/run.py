@@ -41,7 +41,7 @@ from mamba_rl.baselines.host_path import EnvShape, HostIterations
 from mamba_rl.baselines.hyperparameters import field_names
 from mamba_rl.baselines.rollout import PolicyObservation, action_features
 from mamba_rl.checkpoint import Checkpointer, CheckpointError
-from mamba_rl.config import Config, ConfigError, canonical_env_key
+from mamba_rl.config import Config, ConfigError, env_family
 from mamba_rl.envs.registry import UserEnvironmentError, make_functional, make_vector
 from mamba_rl.evaluate import HELD_OUT_SEED, EvalResult
 from mamba_rl.logger import RunLogger, cut_metrics
@@ -101,7 +101,7 @@ def baseline_config(config: Config) -> Any:
     _, config_class = _agent_classes(config.agent)
     defaults = config_class()
     known = field_names(defaults)
-    family = canonical_env_key(config.env_id)
+    family = env_family(config.env_id)
     host = HOST_PATH_DEFAULTS[config.agent] if runs_on_host(config) else {}
     changes = {**host, **BASELINE_ENV_DEFAULTS.get(config.agent, {}).get(family, {}), **config.baseline}
     unknown = sorted(set(changes) - set(known))

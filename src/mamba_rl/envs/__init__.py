@@ -1,53 +1,36 @@
-"""Meta-RL task families, the meta-episode wrapper and the environment registry."""
+"""Meta-RL task families, the meta-episode wrapper and the environment registry.
+
+The shared machinery is here (``core``, ``meta``, ``vector``, ``registry``, ``observations``, ``scripted``,
+``family``); each task family lives in its own folder under ``families/`` (env, scripted policy, pictures and the
+``spec.py`` record that the registry, the run config and the pictures read), e.g.
+``from mamba_rl.envs.families.prn.env import PointRobotNavigation``.
+"""
 
 from mamba_rl.envs.core import FunctionalEnv, GymnasiumAdapter, MetaEnv, check_meta_env
-from mamba_rl.envs.escape_room import EscapeRoom, escape_room_reference_policy, escape_room_reference_policy_init
+from mamba_rl.envs.families import family_specs
+from mamba_rl.envs.family import EnvId, FamilySpec, ScriptedPicture
 from mamba_rl.envs.meta import MetaEpisode, MetaEpisodeFn, MetaState
-from mamba_rl.envs.humanoid_dir import HumanoidDir
-from mamba_rl.envs.humanoid_policy import HumanoidReferencePolicy
-from mamba_rl.envs.panda_policy import PandaReferencePolicy
-from mamba_rl.envs.panda_reacher import PandaReacher
-from mamba_rl.envs.point_robot import PointRobotNavigation, prn_reference_policy, prn_reference_policy_init
-from mamba_rl.envs.point_robot_wind import PointRobotWind, prn_wind_reference_policy, prn_wind_reference_policy_init
-from mamba_rl.envs.reacher import ReacherN
-from mamba_rl.envs.reacher_policy import ReacherReferencePolicy
-from mamba_rl.envs.registry import list_envs, make_functional, make_vector
-from mamba_rl.envs.rooms import Rooms, rooms_reference_policy, rooms_reference_policy_init
+from mamba_rl.envs.registry import family_of, list_envs, make_functional, make_vector
 from mamba_rl.envs.vector import FunctionalVectorEnv, GymnasiumVectorEnv, StepBatch, VectorMetaEnv
-from mamba_rl.envs.visual_reacher import VisualReacher
 
 __all__ = [
-    "EscapeRoom",
+    "EnvId",
+    "FamilySpec",
     "FunctionalEnv",
     "FunctionalVectorEnv",
     "GymnasiumAdapter",
     "GymnasiumVectorEnv",
-    "HumanoidDir",
-    "HumanoidReferencePolicy",
     "MetaEnv",
     "MetaEpisode",
     "MetaEpisodeFn",
     "MetaState",
-    "PandaReacher",
-    "PandaReferencePolicy",
-    "PointRobotNavigation",
-    "PointRobotWind",
-    "ReacherN",
-    "ReacherReferencePolicy",
-    "Rooms",
+    "ScriptedPicture",
     "StepBatch",
     "VectorMetaEnv",
-    "VisualReacher",
     "check_meta_env",
-    "escape_room_reference_policy",
-    "escape_room_reference_policy_init",
+    "family_of",
+    "family_specs",
     "list_envs",
     "make_functional",
     "make_vector",
-    "prn_reference_policy",
-    "prn_reference_policy_init",
-    "prn_wind_reference_policy",
-    "prn_wind_reference_policy_init",
-    "rooms_reference_policy",
-    "rooms_reference_policy_init",
 ]

@@ -1,13 +1,15 @@
 """Environment ids -> constructors, and their registration with Gymnasium.
 
-Every family of mamba-rl has a functional (pure JAX) constructor and a Gymnasium id (``mamba_rl/<Name>-v0``,
-plus a short alias such as ``PRN``). ``make_vector`` takes the fast functional path when the id has one and
-otherwise wraps ANY registered Gymnasium id whose env implements the ``MetaEnv`` protocol (``sample_task`` /
-``set_task``), so user environments work with no change to the library.
+Every built-in family declares its ids, aliases and constructor in its own ``envs/families/<name>/spec.py``
+(``envs/family.py``); they are registered here, when this module is imported and again before every lookup (so a
+family folder added at run time is found). A functional family (pure JAX) has a Gymnasium id (``mamba_rl/<Name>-v0``,
+plus a short alias such as ``PRN``) over a ``GymnasiumAdapter``; ``make_vector`` takes the fast functional path when
+the id has one and otherwise wraps ANY registered Gymnasium id whose env implements the ``MetaEnv`` protocol
+(``sample_task`` / ``set_task``), so user environments work with no change to the library.
 
-Reacher-N (``mamba_rl/Reacher{N}-v0``, alias ``Reacher-N``) is a built-in Gymnasium-only family: it runs on
-dm_control's MuJoCo physics, so it always takes the Gymnasium path and needs the ``mujoco`` extra. Its ids are
-registered and listed without dm_control (constructing the env then names the install command).
+The physics families (Reacher-N, the visual Reacher, Panda Reacher, Humanoid-Dir) are Gymnasium-only: they always
+take the Gymnasium path and need their extra. Their ids are registered and listed without it (constructing the env
+then names the install command).
 
 For a plain Gymnasium user env, K and T come from the kwargs ``num_sub_episodes`` / ``sub_episode_length``
 or, when absent, from the env's attributes of those names. Those two kwargs are also forwarded to the env's
@@ -26,23 +28,10 @@ from typing import Any, Callable, NamedTuple
 
 import gymnasium
 
-from mamba_rl.envs import humanoid_dir as _humanoid  # the physics modules import no simulator
-from mamba_rl.envs import panda_reacher as _panda
-from mamba_rl.envs import visual_reacher as _visual_reacher
 from mamba_rl.envs.core import FunctionalEnv, GymnasiumAdapter, action_space_of, observation_space_of
-from mamba_rl.envs.escape_room import EscapeRoom
+from mamba_rl.envs.families import family_specs
+from mamba_rl.envs.family import FamilySpec
 from mamba_rl.envs.meta import MetaEpisodeFn
-from mamba_rl.envs.point_robot import PointRobotNavigation
-from mamba_rl.envs.point_robot_wind import PointRobotWind
-from mamba_rl.envs.reacher import (
-    INSTALL_HINT,
-    NUM_SUB_EPISODES,
-    default_sub_episode_length,
-    dm_control_available,
-    reacher_action_space,
-    reacher_observation_space,
-)
-from mamba_rl.envs.rooms import Rooms
 from mamba_rl.envs.vector import FunctionalVectorEnv, GymnasiumVectorEnv, VectorMetaEnv
 
 _EPISODE_KWARGS = ("sub_episode_length", "num_sub_episodes")
@@ -57,6 +46,7 @@ class EnvEntry(NamedTuple):
 _FUNCTIONAL: dict[str, EnvEntry] = {}  # Gymnasium id -> entry
 _ALIASES: dict[str, str] = {}  # short alias -> Gymnasium id
 _GYMNASIUM_ONLY: dict[str, dict[str, Any]] = {}  # built-in Gymnasium-only id -> its `mamba-rl envs` row
+_FAMILY_OF: dict[str, FamilySpec] = {}  # Gymnasium id of a built-in family -> its record
 
 
 def register_functional(gym_id: str, alias: str, make: Callable[..., FunctionalEnv]) -> None:
@@ -84,6 +74,8 @@ def _gymnasium_creator(make: Callable[..., FunctionalEnv]) -> Callable[..., gymn
 
 def canonical_id(env_id: str) -> str:
     """The Gymnasium id of an alias (e.g. 'PRN' -> 'mamba_rl/PRN-v0'); any other id unchanged."""
+    if env_id not in _ALIASES and env_id not in _FUNCTIONAL and env_id not in _GYMNASIUM_ONLY:
+        _register_families()  # a family folder added since
     return _ALIASES.get(env_id, env_id)
 
 
@@ -217,6 +209,7 @@ def list_envs() -> list[dict[str, Any]]:
 
     The functional families come first, then the Gymnasium-only ones (listed even without their extra).
     """
+    _register_families()
     rows = []
     for entry in _FUNCTIONAL.values():
         env = entry.make()
@@ -235,78 +228,26 @@ def list_envs() -> list[dict[str, Any]]:
     return rows
 
 
-register_functional("mamba_rl/PRN-v0", "PRN", PointRobotNavigation)
-register_functional("mamba_rl/PRN-Wind-v0", "PRN-Wind", PointRobotWind)
-register_functional("mamba_rl/EscapeRoom-v0", "EscapeRoom", EscapeRoom)
-for _num_rooms in range(1, 9):  # Rooms-N, N = 1..8; Rooms(num_rooms=...) builds any other N
-    register_functional(
-        f"mamba_rl/Rooms{_num_rooms}-v0", f"Rooms-{_num_rooms}", functools.partial(Rooms, num_rooms=_num_rooms)
-    )
+def _register_families() -> None:
+    """Register the ids of every family folder not registered yet."""
+    for spec in family_specs():
+        for env_id in spec.ids:
+            if env_id.gym_id in _FAMILY_OF:
+                continue
+            if spec.make is not None:
+                make = functools.partial(spec.make, **env_id.kwargs) if env_id.kwargs else spec.make
+                register_functional(env_id.gym_id, env_id.alias, make)
+            else:
+                row = {**env_id.listing, "description": (env_id.description or spec.description) + spec.extra_note()}
+                register_gymnasium_only(env_id.gym_id, env_id.alias, spec.entry_point, row, **env_id.kwargs)
+            _FAMILY_OF[env_id.gym_id] = spec
 
 
-def _extra_note(available: bool, install_hint: str) -> str:
-    """What `mamba-rl envs` appends to a physics family's description when its extra is missing."""
-    return "" if available else f" [needs {install_hint}]"
+def family_of(env_id: str) -> FamilySpec | None:
+    """The record of the built-in family an id or alias belongs to ('Rooms-3' -> Rooms-N's); None for any other id
+    (a user's Gymnasium env, 'module:Env-v0', or an unknown id)."""
+    _register_families()
+    return _FAMILY_OF.get(canonical_id(env_id))
 
 
-_REACHER_EXTRA_NOTE = _extra_note(dm_control_available(), INSTALL_HINT)
-for _num_goals in range(1, 5):  # Reacher-N, N = 1..4; ReacherN(num_goals=...) builds any other N
-    register_gymnasium_only(
-        f"mamba_rl/Reacher{_num_goals}-v0",
-        f"Reacher-{_num_goals}",
-        "mamba_rl.envs.reacher:ReacherN",
-        {
-            "observation_space": str(reacher_observation_space()),
-            "action_space": str(reacher_action_space()),
-            "T": default_sub_episode_length(_num_goals),
-            "K": NUM_SUB_EPISODES,
-            "description": f"two-link arm finds {_num_goals} hidden goal(s) in order (dm_control reacher)"
-            + _REACHER_EXTRA_NOTE,
-        },
-        num_goals=_num_goals,
-    )
-
-
-# Panda Reacher: panda-gym's Panda arm (pybullet) finds a hidden goal from images; needs the `panda` extra
-register_gymnasium_only(
-    "mamba_rl/PandaReacher-v0",
-    "PandaReacher",
-    "mamba_rl.envs.panda_reacher:PandaReacher",
-    {
-        "observation_space": str(_panda.panda_observation_space()),
-        "action_space": str(_panda.panda_action_space()),
-        "T": _panda.SUB_EPISODE_LENGTH,
-        "K": _panda.NUM_SUB_EPISODES,
-        "description": _panda.DESCRIPTION + _extra_note(_panda.pybullet_available(), _panda.INSTALL_HINT),
-    },
-)
-
-
-# The visual Reacher: Reacher-1 with 64x64 RGB image observations, T x K = 300 x 2; needs the `mujoco` extra
-register_gymnasium_only(
-    "mamba_rl/VisualReacher-v0",
-    "VisualReacher",
-    "mamba_rl.envs.visual_reacher:VisualReacher",
-    {
-        "observation_space": str(_visual_reacher.visual_observation_space()),
-        "action_space": str(reacher_action_space()),
-        "T": _visual_reacher.VISUAL_SUB_EPISODE_LENGTH,
-        "K": _visual_reacher.VISUAL_NUM_SUB_EPISODES,
-        "description": _visual_reacher.DESCRIPTION + _REACHER_EXTRA_NOTE,
-    },
-)
-
-
-# Humanoid-Dir: Gymnasium's MuJoCo humanoid walks in a hidden direction, T x K = 200 x 2; needs the `mujoco` extra
-register_gymnasium_only(
-    "mamba_rl/HumanoidDir-v0",
-    "HumanoidDir",
-    "mamba_rl.envs.humanoid_dir:HumanoidDir",
-    {
-        "observation_space": str(_humanoid.humanoid_observation_space()),
-        "action_space": str(_humanoid.humanoid_action_space()),
-        "T": _humanoid.SUB_EPISODE_LENGTH,
-        "K": _humanoid.NUM_SUB_EPISODES,
-        "description": _humanoid.DESCRIPTION + _extra_note(_humanoid.mujoco_available(), INSTALL_HINT),
-    },
-)
+_register_families()

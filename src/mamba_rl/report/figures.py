@@ -137,16 +137,10 @@ def sub_episode_bars(sweep: Sweep, path: Path, checkpoint: str) -> Path | None:
 def meta_episode_picture(env_id: str, path: Path, seed: int = 0) -> tuple[Path | None, str]:
     """The scripted reference policy's meta-episode on one held-out task of ``env_id`` (the pictures of
     `mamba-rl envs --show`); returns (path, '') or (None, why there is none)."""
-    from mamba_rl.envs.registry import canonical_id
-    from mamba_rl.viz.physics_pictures import draw_physics_meta_episode, has_physics_picture
+    from mamba_rl.viz.trajectories import draw_scripted_meta_episode
 
     try:
-        gym_id = canonical_id(env_id)
-        if has_physics_picture(gym_id):
-            return Path(draw_physics_meta_episode(gym_id, seed, path)["path"]), ""
-        from mamba_rl.viz import plot_meta_episode, scripted_meta_episode
-
-        return plot_meta_episode(scripted_meta_episode(env_id, seed=seed), path), ""
+        return Path(draw_scripted_meta_episode(env_id, seed, path)["path"]), ""
     except Exception as error:  # a missing simulator extra, an env without a scripted policy: say so, go on
         return None, _reason(error)
 

@@ -26,39 +26,15 @@ import numpy as np
 from mamba_rl.envs.core import to_numpy_tree
 from mamba_rl.envs.meta import augment_observation
 from mamba_rl.envs.observations import IMAGE_KEY
-from mamba_rl.envs.registry import canonical_id, make_functional, make_vector
+from mamba_rl.envs.families import family_specs
+from mamba_rl.envs.family import load_target
+from mamba_rl.envs.registry import canonical_id, family_of, make_functional, make_vector
 from mamba_rl.evaluate import HELD_OUT_SEED, Policy
 from mamba_rl.run_setup import make_env
-from mamba_rl.viz.trajectories import _FAMILIES, plot_meta_episode
+from mamba_rl.viz.trajectories import plot_meta_episode, scripted_family
 
 WHO = "trained policy"
 GIF_FRAMES_PER_SECOND = 20
-
-
-# ----------------------------------------------------------------------------------------------
-# Physics families: what the recorder keeps of each inner step
-# ----------------------------------------------------------------------------------------------
-
-
-def _fingertip(env: gymnasium.Env, obs: Any, info: dict) -> np.ndarray:
-    return np.asarray(info.get("state", obs), np.float64)[:2]  # the visual Reacher exposes its state in info
-
-
-def _centre_of_mass(env: gymnasium.Env, obs: Any, info: dict) -> np.ndarray:
-    return np.asarray(info["com_xy"], np.float64)
-
-
-def _end_effector(env: gymnasium.Env, obs: Any, info: dict) -> np.ndarray:
-    return np.asarray(env.unwrapped.end_effector_position(), np.float64)
-
-
-# Gymnasium id prefix -> the agent's position after an inner reset or step
-_POSITIONS: dict[str, Callable[[gymnasium.Env, Any, dict], np.ndarray]] = {
-    "mamba_rl/Reacher": _fingertip,
-    "mamba_rl/VisualReacher": _fingertip,
-    "mamba_rl/HumanoidDir": _centre_of_mass,
-    "mamba_rl/PandaReacher": _end_effector,
-}
 
 
 class _RecordPositions(gymnasium.Wrapper):
@@ -78,10 +54,6 @@ class _RecordPositions(gymnasium.Wrapper):
         obs, reward, terminated, truncated, info = self.env.step(action)
         self.paths[-1].append(self.position(self.env, obs, info))
         return obs, reward, terminated, truncated, info
-
-
-def _physics_position(gym_id: str) -> Callable | None:
-    return next((fn for prefix, fn in _POSITIONS.items() if gym_id.startswith(prefix)), None)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -108,19 +80,19 @@ def policy_meta_episode(policy: Policy, task_seed: int = HELD_OUT_SEED) -> dict[
     unwrapped inner env).
     """
     config = policy.config
-    gym_id = canonical_id(config.env_id)
-    if _physics_position(gym_id) is not None:
-        return _physics_meta_episode(policy, gym_id, task_seed)
+    family = family_of(config.env_id)
+    if family is not None and family.trained_position is not None:
+        return _physics_meta_episode(policy, canonical_id(config.env_id), load_target(family.trained_position),
+                                     task_seed)
     env = make_functional(config.env_id, **config.env_kwargs)
-    if type(env) not in _FAMILIES:
-        known = ", ".join(sorted(family.name for family in _FAMILIES.values()))
-        raise ValueError(f"no meta-episode picture for {config.env_id!r}: pictures exist for {known} and the "
-                         f"physics families ({', '.join(sorted(_POSITIONS))})")
+    if scripted_family(env) is None:
+        known = ", ".join(spec.title for spec in family_specs() if spec.scripted or spec.trained_position)
+        raise ValueError(f"no meta-episode picture for {config.env_id!r}: pictures exist for {known}")
     return _functional_meta_episode(policy, env, task_seed)
 
 
 def _functional_meta_episode(policy: Policy, env, task_seed: int) -> dict[str, Any]:
-    config, family = policy.config, _FAMILIES[type(env)]
+    config, family = policy.config, scripted_family(env).scripted
     task = jax.tree_util.tree_map(jnp.asarray, held_out_task(policy, task_seed))
     T, K = env.sub_episode_length, env.num_sub_episodes
     horizon = T * K
@@ -152,13 +124,13 @@ def _functional_meta_episode(policy: Policy, env, task_seed: int) -> dict[str, A
             "sub_episode_returns": sub_returns, "return": float(sub_returns.sum()), "frames": None}
 
 
-def _physics_meta_episode(policy: Policy, gym_id: str, task_seed: int) -> dict[str, Any]:
+def _physics_meta_episode(policy: Policy, gym_id: str, position: Callable, task_seed: int) -> dict[str, Any]:
     config = policy.config
     task = held_out_task(policy, task_seed)
     recorders: list[_RecordPositions] = []
 
     def record(inner: gymnasium.Env) -> gymnasium.Env:
-        recorders.append(_RecordPositions(inner, _physics_position(gym_id)))
+        recorders.append(_RecordPositions(inner, position))
         return recorders[-1]
 
     env = make_vector(config.env_id, 1, task_seed, reward_in_obs=config.reward_in_obs,
@@ -183,7 +155,7 @@ def _physics_meta_episode(policy: Policy, gym_id: str, task_seed: int) -> dict[s
                 break
         inner = recorder.unwrapped
         paths = [np.stack(path) for path in recorder.paths]
-        rendered = _render(inner) if gym_id.startswith("mamba_rl/HumanoidDir") else None
+        rendered = _render(inner) if family_of(gym_id).trained_render else None
     finally:
         env.close()
     return {"kind": "physics", "env_id": config.env_id, "gym_id": gym_id, "inner": inner, "task": task,
@@ -210,28 +182,7 @@ def draw_episode_picture(episode: dict[str, Any], path: str | Path) -> Path:
     path = Path(path)
     if episode["kind"] == "2d":
         return plot_meta_episode(episode, path, who=WHO)
-    gym_id, env_id = episode["gym_id"], episode["env_id"]
-    if gym_id.startswith(("mamba_rl/Reacher", "mamba_rl/VisualReacher")):
-        from mamba_rl.viz import reacher_picture
-
-        drawn = {key: episode[key] for key in ("paths", "sub_episode_returns", "return")}
-        drawn.update(env=episode["inner"], task=np.asarray(episode["task"]))
-        if episode["frames"] is not None:  # the agent's view halfway through the last sub-episode
-            T, K = episode["inner"].sub_episode_length, len(episode["paths"])
-            drawn["image_step"] = min((K - 1) * T + T // 2, len(episode["frames"]) - 1)
-            drawn["image"] = episode["frames"][drawn["image_step"]]
-        return reacher_picture.draw_episode(drawn, env_id, path, who=WHO)
-    if gym_id.startswith("mamba_rl/HumanoidDir"):
-        from mamba_rl.viz import humanoid_picture
-
-        drawn = {"task": float(episode["task"]), "paths": episode["paths"], "frame": episode["rendered"],
-                 "sub_episode_returns": np.asarray(episode["sub_episode_returns"])}
-        return humanoid_picture.draw_episode(drawn, env_id, path, who=WHO)
-    from mamba_rl.viz import panda_picture
-
-    return panda_picture.draw_episode(env_id, np.asarray(episode["task"]), episode["inner"].goal_radius,
-                                      episode["paths"], list(episode["sub_episode_returns"]), episode["frames"][-1],
-                                      path, who=WHO)
+    return load_target(family_of(episode["gym_id"]).trained_picture)(episode, path, WHO)
 
 
 def write_gif(frames: np.ndarray, path: str | Path, max_frames: int = 300, scale: int = 2) -> Path:

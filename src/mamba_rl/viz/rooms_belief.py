@@ -26,7 +26,7 @@ import numpy as np
 from mamba_rl.dreamer.dists import twohot_bins, twohot_mean
 from mamba_rl.dreamer.rssm import LatentState, features
 from mamba_rl.envs.meta import MetaEpisodeFn
-from mamba_rl.envs.rooms import MOVES, ROOM_SIZE, Rooms, goal_cells, is_floor, map_width
+from mamba_rl.envs.families.rooms.env import MOVES, ROOM_SIZE, Rooms, goal_cells, is_floor, map_width
 
 STAY = 0
 

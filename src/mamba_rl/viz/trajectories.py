@@ -7,10 +7,10 @@ because the meta step replaces the position reached by a sub-episode's last step
 start, and the picture needs that position. The scripted families never terminate early, so sub-episode k
 is steps k*T .. (k+1)*T - 1.
 
-The picture: the task (goal half circle and goal disc, wall and door, or floor plan and goal corners) and
+The picture: the task (each family draws its own: ``ScriptedPicture.draw_task`` in its ``picture.py``) and
 the trajectory, sub-episode 1 in red, 2 in green, 3 in blue (further ones in further colours), each
 sub-episode's return in the legend and the total in the title. Earlier sub-episodes are drawn with wider
-lines, and Rooms paths slightly offset from each other (``ScriptedFamily.path_spread``), so that a path
+lines, and Rooms paths slightly offset from each other (``ScriptedPicture.path_spread``), so that a path
 retraced in a later sub-episode leaves the earlier one visible.
 """
 
@@ -18,39 +18,18 @@ from __future__ import annotations
 
 import functools
 from pathlib import Path
-from typing import Any, Callable, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from matplotlib.figure import Figure
-from matplotlib.patches import Circle, Rectangle
 
 from mamba_rl.envs.core import FunctionalEnv, jax_key_from_rng, to_numpy_tree
-from mamba_rl.envs.escape_room import (
-    DOOR_WIDTH,
-    ROOM_RADIUS,
-    EscapeRoom,
-    escape_room_reference_policy,
-    escape_room_reference_policy_init,
-)
+from mamba_rl.envs.family import FamilySpec, ScriptedPicture, load_target
+from mamba_rl.envs.families import family_specs
 from mamba_rl.envs.meta import augment_observation
-from mamba_rl.envs.point_robot import PointRobotNavigation, prn_reference_policy, prn_reference_policy_init
-from mamba_rl.envs.point_robot_wind import (
-    PointRobotWind,
-    prn_wind_reference_policy,
-    prn_wind_reference_policy_init,
-)
-from mamba_rl.envs.registry import list_envs, make_functional
-from mamba_rl.envs.rooms import (
-    ROOM_SIZE,
-    START_CELL,
-    Rooms,
-    goal_cells,
-    is_floor,
-    rooms_reference_policy,
-    rooms_reference_policy_init,
-)
+from mamba_rl.envs.registry import canonical_id, family_of, make_functional
 
 SUB_EPISODE_COLOURS = (
     "tab:red", "tab:green", "tab:blue", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan",
@@ -60,17 +39,9 @@ TASK_COLOUR = "gold"  # goals and doors: not a sub-episode colour, so the task n
 WALL_COLOUR = "0.3"
 
 
-class ScriptedFamily(NamedTuple):
-    """How to run and draw one family's scripted reference policy."""
-
-    name: str
-    policy: Callable  # (policy_state, obs, key, *, sub_episode_length, **extra) -> (action, policy_state)
-    policy_init: Callable  # (**extra) -> policy_state
-    extra_kwargs: Callable[[FunctionalEnv], dict]  # family-specific keywords of policy and policy_init
-    position: Callable  # env_state -> f32[2]: where the agent is (a cell for Rooms)
-    draw_task: Callable  # (axes, env, task) -> None
-    figure_size: Callable[[FunctionalEnv], tuple[float, float]]  # inches
-    path_spread: float  # offset between sub-episode paths, so that paths on a grid do not hide each other
+def scripted_family(env: FunctionalEnv) -> FamilySpec | None:
+    """The record of the built-in family whose functional env ``env`` is, if it has a scripted picture."""
+    return next((spec for spec in family_specs() if spec.scripted is not None and type(env) is spec.make), None)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -78,7 +49,7 @@ class ScriptedFamily(NamedTuple):
 # ----------------------------------------------------------------------------------------------
 
 
-def _rollout(env: FunctionalEnv, family: ScriptedFamily, task: Any, key: jax.Array):
+def _rollout(env: FunctionalEnv, family: ScriptedPicture, task: Any, key: jax.Array):
     """Pure: ``(positions f32[H, 2] after each step, start_positions f32[K, 2], rewards f32[H])``."""
     T, K = env.sub_episode_length, env.num_sub_episodes
     H = T * K
@@ -110,22 +81,17 @@ def _rollout(env: FunctionalEnv, family: ScriptedFamily, task: Any, key: jax.Arr
 
 def scripted_env_ids() -> list[str]:
     """The registered aliases and ids that have a scripted reference policy (e.g. 'PRN', 'mamba_rl/PRN-v0')."""
-    ids = []
-    for row in list_envs():
-        if type(make_functional(row["id"])) in _FAMILIES:
-            ids += [row["alias"], row["id"]]
-    return ids
+    return [name for spec in family_specs() if spec.scripted is not None
+            for env_id in spec.ids for name in (env_id.alias, env_id.gym_id)]
 
 
-def _resolve(env_id: str, env_kwargs: dict) -> tuple[FunctionalEnv, ScriptedFamily]:
-    registered = {name for row in list_envs() for name in (row["id"], row["alias"])}
-    env = make_functional(env_id, **env_kwargs) if env_id in registered else None
-    family = _FAMILIES.get(type(env))
-    if family is None:
+def _resolve(env_id: str, env_kwargs: dict) -> tuple[FunctionalEnv, FamilySpec]:
+    family = family_of(env_id)
+    if family is None or family.scripted is None:
         ids = scripted_env_ids()
         pairs = ", ".join(f"{alias} ({gym_id})" for alias, gym_id in zip(ids[::2], ids[1::2]))
         raise ValueError(f"no scripted reference policy for environment id {env_id!r}; ids with one: {pairs}")
-    return env, family
+    return make_functional(env_id, **env_kwargs), family
 
 
 def scripted_meta_episode(env_id: str, seed: int = 0, **env_kwargs: Any) -> dict[str, Any]:
@@ -141,13 +107,14 @@ def scripted_meta_episode(env_id: str, seed: int = 0, **env_kwargs: Any) -> dict
     rng = np.random.default_rng(seed)
     task = env.sample_task(jax_key_from_rng(rng))  # the same draw as sample_tasks(1, seed)
     episode_key = jax_key_from_rng(rng)
-    positions, start_positions, rewards = jax.jit(functools.partial(_rollout, env, family))(task, episode_key)
+    rollout = jax.jit(functools.partial(_rollout, env, family.scripted))
+    positions, start_positions, rewards = rollout(task, episode_key)
     T, K = env.sub_episode_length, env.num_sub_episodes
     rewards = np.asarray(rewards)
     sub_episode_returns = rewards.astype(np.float64).reshape(K, T).sum(axis=1)
     return {
         "env_id": env_id,
-        "family": family.name,
+        "family": family.title,
         "env": env,
         "task": to_numpy_tree(task),
         "seed": seed,
@@ -181,7 +148,7 @@ def plot_meta_episode(episode: dict[str, Any], path: str | Path, dpi: int = 80, 
     """Save the picture of a ``scripted_meta_episode`` result (or any policy's meta-episode in its format: ``who``
     names the policy in the title) as a PNG at ``path``; returns the path."""
     env, task = episode["env"], episode["task"]
-    family = _FAMILIES[type(env)]
+    family = scripted_family(env).scripted
     num_sub_episodes = episode["num_sub_episodes"]
     figure = Figure(figsize=family.figure_size(env))
     axes = figure.add_subplot()
@@ -202,73 +169,13 @@ def plot_meta_episode(episode: dict[str, Any], path: str | Path, dpi: int = 80, 
     return path
 
 
-def _draw_point_robot_task(axes, env: PointRobotNavigation, task) -> None:
-    angles = np.linspace(0.0, np.pi, 200)
-    axes.plot(np.cos(angles), np.sin(angles), color="0.6", linestyle="--", linewidth=1)
-    axes.add_patch(Circle(tuple(task.goal), env.goal_radius, color=TASK_COLOUR, alpha=0.5))
-    axes.plot(*task.goal, marker="*", markersize=8, color="darkgoldenrod", linestyle="none")
-    axes.plot(0.0, 0.0, marker="s", markersize=4, color="black")  # the start of every sub-episode
-    axes.set_xlim(-1.4, 1.4)
-    axes.set_ylim(-0.4, 1.4)
-
-
-def _draw_escape_room_task(axes, env: EscapeRoom, task) -> None:
-    angles = np.linspace(-np.pi, np.pi, 400)
-    axes.plot(ROOM_RADIUS * np.cos(angles), ROOM_RADIUS * np.sin(angles), color=WALL_COLOUR, linewidth=2.5)
-    half_width = float(DOOR_WIDTH) / 2
-    door = np.linspace(float(task.door_angle) - half_width, float(task.door_angle) + half_width, 50)
-    axes.plot(np.cos(door), np.sin(door), color=TASK_COLOUR, linewidth=5, solid_capstyle="butt")
-    axes.set_xlim(-1.5, 1.5)
-    axes.set_ylim(-1.5, 1.5)
-
-
-def _draw_rooms_task(axes, env: Rooms, task) -> None:
-    floor = np.array([[bool(is_floor(np.array([x, y]), env.num_rooms)) for x in range(env.width)]
-                      for y in range(ROOM_SIZE)])  # [y, x]
-    shade = np.where(floor, 1.0, 0.3)[..., None].repeat(3, axis=-1)
-    axes.imshow(shade, origin="lower", extent=(-0.5, env.width - 0.5, -0.5, ROOM_SIZE - 0.5), interpolation="nearest")
-    for index, (x, y) in enumerate(np.asarray(goal_cells(jnp.asarray(task.goal_corners)))):
-        axes.add_patch(Rectangle((x - 0.5, y - 0.5), 1.0, 1.0, color=TASK_COLOUR, alpha=0.6))
-        axes.text(x, y, str(index + 1), ha="center", va="center", fontsize=9, color="saddlebrown")
-    axes.text(*START_CELL, "S", ha="center", va="center", fontsize=9, color="black")
-    axes.set_xlim(-0.5, env.width - 0.5)
-    axes.set_ylim(-0.5, ROOM_SIZE - 0.5)
-    axes.set_xticks([])
-    axes.set_yticks([])
-
-
-def _no_extra_kwargs(env: FunctionalEnv) -> dict:
-    return {}
-
-
-def _point_position(env_state) -> jax.Array:
-    return env_state.position
-
-
-def _square_figure(env: FunctionalEnv) -> tuple[float, float]:
-    return (4.2, 4.2)
-
-
-def _wide_figure(env: FunctionalEnv) -> tuple[float, float]:
-    return (4.2, 3.4)
-
-
-_FAMILIES: dict[type, ScriptedFamily] = {
-    PointRobotNavigation: ScriptedFamily(
-        "PRN", prn_reference_policy, prn_reference_policy_init, _no_extra_kwargs, _point_position,
-        _draw_point_robot_task, _wide_figure, 0.0,
-    ),
-    PointRobotWind: ScriptedFamily(
-        "PRN-Wind", prn_wind_reference_policy, prn_wind_reference_policy_init, _no_extra_kwargs, _point_position,
-        _draw_point_robot_task, _wide_figure, 0.0,
-    ),
-    EscapeRoom: ScriptedFamily(
-        "Escape Room", escape_room_reference_policy, escape_room_reference_policy_init, _no_extra_kwargs,
-        _point_position, _draw_escape_room_task, _square_figure, 0.0,
-    ),
-    Rooms: ScriptedFamily(
-        "Rooms-N", rooms_reference_policy, rooms_reference_policy_init, lambda env: {"num_rooms": env.num_rooms},
-        lambda env_state: env_state.cell.astype(jnp.float32), _draw_rooms_task,
-        lambda env: (0.45 * env.width + 0.8, 2.6), 0.12,
-    ),
-}
+def draw_scripted_meta_episode(env_id: str, seed: int, path: str | Path) -> dict[str, Any]:
+    """`mamba-rl envs --show ID`: the scripted policy's meta-episode on held-out task ``seed``, drawn at ``path``
+    by the family's own picture (a physics family's ``FamilySpec.picture``) or by ``plot_meta_episode``. Returns
+    ``{"path", "seed", "return", "sub_episode_returns"}``; ValueError for an id without a scripted policy."""
+    family = family_of(env_id)
+    if family is not None and family.picture is not None:
+        return load_target(family.picture)(canonical_id(env_id), seed, Path(path))
+    episode = scripted_meta_episode(env_id, seed=seed)
+    return {"path": plot_meta_episode(episode, path), "seed": seed, "return": episode["return"],
+            "sub_episode_returns": episode["sub_episode_returns"]}

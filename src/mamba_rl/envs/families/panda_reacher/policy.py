@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from mamba_rl.envs.panda_reacher import (
+from mamba_rl.envs.families.panda_reacher.env import (
     GOAL_CENTRE,
     GOAL_CIRCLE_RADIUS,
     GOAL_RADIUS,

@@ -1,6 +1,6 @@
 """The visual Reacher: Reacher-1 seen from above, as a 64 x 64 RGB image (the paper's image-observation Reacher).
 
-Physics, task and reward are those of ``ReacherN(num_goals=1)`` (``reacher.py``): dm_control's two-link arm,
+Physics, task and reward are those of ``ReacherN(num_goals=1)`` (``families/reacher/env.py``): dm_control's two-link arm,
 one goal hidden in the disc of radius 0.195, reward max(0, 1 - d / 0.05) - 0.01 |u|^2 after every step, the
 arm at rest at shoulder 0, wrist pi/2 at every ``reset()``. Only the observation differs: instead of the
 fingertip and the joint velocities the agent gets
@@ -33,7 +33,7 @@ from __future__ import annotations
 import gymnasium
 import numpy as np
 
-from mamba_rl.envs.reacher import (
+from mamba_rl.envs.families.reacher.env import (
     CONTACT_COST_WEIGHT,
     CONTROL_COST_WEIGHT,
     GOAL_RADIUS,

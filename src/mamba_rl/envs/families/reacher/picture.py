@@ -23,8 +23,8 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
-from mamba_rl.envs.reacher import FOREARM_LENGTH, GOAL_DISC_RADIUS, START_JOINT_ANGLES, UPPER_ARM_LENGTH
-from mamba_rl.envs.reacher_policy import ReacherReferencePolicy, forward_kinematics
+from mamba_rl.envs.families.reacher.env import FOREARM_LENGTH, GOAL_DISC_RADIUS, START_JOINT_ANGLES, UPPER_ARM_LENGTH
+from mamba_rl.envs.families.reacher.policy import ReacherReferencePolicy, forward_kinematics
 from mamba_rl.viz.trajectories import TASK_COLOUR, draw_sub_episode_path
 
 _VIEW_HALF_WIDTH = 0.27  # metres shown either side of the shoulder (the arm reaches 0.24)
@@ -143,3 +143,25 @@ def _draw_observation(axes, episode: dict[str, Any]) -> None:
                    f"(sub-episode {step // T + 1}, step {step % T}): no goal drawn", fontsize=8)
     axes.set_xticks([])
     axes.set_yticks([])
+
+
+# ----------------------------------------------------------------------------------------------
+# A trained policy's meta-episode (`mamba-rl eval --show`, viz/policy_pictures.py)
+# ----------------------------------------------------------------------------------------------
+
+
+def fingertip(env: gymnasium.Env, obs: Any, info: dict) -> np.ndarray:
+    """Where the agent is after an inner reset or step: the fingertip (the visual Reacher keeps its state in info)."""
+    return np.asarray(info.get("state", obs), np.float64)[:2]
+
+
+def draw_trained(episode: dict[str, Any], path: Path, who: str) -> Path:
+    """The picture of a recorded meta-episode (``policy_meta_episode``), with the agent's view halfway through the
+    last sub-episode for the visual Reacher."""
+    drawn = {key: episode[key] for key in ("paths", "sub_episode_returns", "return")}
+    drawn.update(env=episode["inner"], task=np.asarray(episode["task"]))
+    if episode["frames"] is not None:
+        T, K = episode["inner"].sub_episode_length, len(episode["paths"])
+        drawn["image_step"] = min((K - 1) * T + T // 2, len(episode["frames"]) - 1)
+        drawn["image"] = episode["frames"][drawn["image_step"]]
+    return draw_episode(drawn, episode["env_id"], path, who=who)

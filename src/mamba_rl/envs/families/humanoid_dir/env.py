@@ -53,7 +53,7 @@ import gymnasium
 import numpy as np
 
 from mamba_rl.envs.core import check_episode_lengths, set_task_on_reset
-from mamba_rl.envs.reacher import INSTALL_HINT
+from mamba_rl.envs.families.reacher.env import INSTALL_HINT
 
 OBS_DIM = 348
 ACTION_DIM = 17

@@ -18,7 +18,7 @@ cost (docs/environments.md). The suite's reacher model disables contacts (``<fla
 stock model that cost is exactly 0 and is not computed; it is computed (from ``physics.data.cfrc_ext``, after
 ``mj_rnePostConstraint``) only when contacts are enabled in the model.
 
-Rendering (``render()``, and the visual Reacher's observation, ``visual_reacher.py``): uint8[64, 64, 3] from
+Rendering (``render()``, and the visual Reacher's observation, ``families/visual_reacher/env.py``): uint8[64, 64, 3] from
 the model's fixed top camera, through one ``mujoco.Renderer`` (one EGL context) per env, created on the first
 call. ``FAST_RENDER`` turns down what costs time in software OpenGL but does not change what the camera shows:
 a 64 x 64 offscreen buffer instead of 640 x 480, no multisampling, a 256 x 256 shadow map instead of 2048 x 2048

@@ -35,7 +35,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mamba_rl.envs.humanoid_dir import FRAME_SKIP, humanoid_model_path
+from mamba_rl.envs.families.humanoid_dir.env import FRAME_SKIP, humanoid_model_path
 
 KNEE_BEND = 0.2  # radians
 HIP_FLEX = KNEE_BEND / 2
@@ -211,7 +211,7 @@ def reference_policy_returns(num_tasks: int = 20, seed: int = 12345) -> tuple[np
 
     ``steps`` counts the steps of each sub-episode (200 unless the humanoid fell).
     """
-    from mamba_rl.envs.humanoid_dir import HumanoidDir
+    from mamba_rl.envs.families.humanoid_dir.env import HumanoidDir
     from mamba_rl.envs.meta import MetaEpisode
     from mamba_rl.envs.scripted import scripted_returns
 

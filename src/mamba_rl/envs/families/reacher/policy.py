@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from mamba_rl.envs.reacher import (
+from mamba_rl.envs.families.reacher.env import (
     CONTROL_COST_WEIGHT,
     FOREARM_LENGTH,
     GOAL_DISC_RADIUS,
@@ -183,7 +183,7 @@ class ReacherReferencePolicy:
 def reference_policy_returns(num_goals: int, num_tasks: int = 20, seed: int = 12345) -> np.ndarray:
     """f64[num_tasks, K]: per-sub-episode returns of the policy on held-out tasks drawn from ``seed``."""
     from mamba_rl.envs.meta import MetaEpisode
-    from mamba_rl.envs.reacher import ReacherN
+    from mamba_rl.envs.families.reacher.env import ReacherN
     from mamba_rl.envs.scripted import scripted_returns
 
     env = MetaEpisode(ReacherN(num_goals))

@@ -15,8 +15,8 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
-from mamba_rl.envs.panda_policy import PandaReferencePolicy, run_meta_episode
-from mamba_rl.envs.panda_reacher import GOAL_CENTRE, GOAL_CIRCLE_RADIUS, PandaReacher, sample_goal
+from mamba_rl.envs.families.panda_reacher.policy import PandaReferencePolicy, run_meta_episode
+from mamba_rl.envs.families.panda_reacher.env import GOAL_CENTRE, GOAL_CIRCLE_RADIUS, PandaReacher, sample_goal
 from mamba_rl.viz.trajectories import TASK_COLOUR, draw_sub_episode_path
 
 
@@ -74,3 +74,19 @@ def draw_episode(env_id: str, goal: np.ndarray, goal_radius: float, positions: l
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=dpi, bbox_inches="tight", format="png")
     return path
+
+
+# ----------------------------------------------------------------------------------------------
+# A trained policy's meta-episode (`mamba-rl eval --show`, viz/policy_pictures.py)
+# ----------------------------------------------------------------------------------------------
+
+
+def end_effector(env, obs: Any, info: dict) -> np.ndarray:
+    """Where the agent is after an inner reset or step: the end-effector."""
+    return np.asarray(env.unwrapped.end_effector_position(), np.float64)
+
+
+def draw_trained(episode: dict[str, Any], path: Path, who: str) -> Path:
+    """The picture of a recorded meta-episode (``policy_meta_episode``), with the agent's last view."""
+    return draw_episode(episode["env_id"], np.asarray(episode["task"]), episode["inner"].goal_radius,
+                        episode["paths"], list(episode["sub_episode_returns"]), episode["frames"][-1], path, who=who)

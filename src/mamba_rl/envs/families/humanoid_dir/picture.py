@@ -4,7 +4,7 @@ The picture: the humanoid's centre of mass (COM) in the floor plane, step by ste
 2 in green (``o`` its start, ``x`` its end), and the hidden direction as a gold arrow (a direction only: it is
 drawn across the view, which is zoomed on the COM paths). An inset
 shows the humanoid rendered at the end of the meta-episode (left out where there is no headless OpenGL). The
-scripted policy only stands (``mamba_rl.envs.humanoid_policy``), so the COM paths are short sways.
+scripted policy only stands (``mamba_rl.envs.families.humanoid_dir.policy``), so the COM paths are short sways.
 """
 
 from __future__ import annotations
@@ -41,8 +41,8 @@ class _RecordCentreOfMass(gymnasium.Wrapper):
 
 def run_meta_episode(seed: int) -> dict[str, Any]:
     """The scripted policy's meta-episode on the held-out task drawn from ``np.random.default_rng(seed)``."""
-    from mamba_rl.envs.humanoid_dir import HumanoidDir
-    from mamba_rl.envs.humanoid_policy import HumanoidReferencePolicy
+    from mamba_rl.envs.families.humanoid_dir.env import HumanoidDir
+    from mamba_rl.envs.families.humanoid_dir.policy import HumanoidReferencePolicy
     from mamba_rl.envs.meta import MetaEpisode
 
     humanoid = HumanoidDir(render_size=_INSET_SIZE)
@@ -118,3 +118,20 @@ def draw_episode(episode: dict[str, Any], env_id: str, path: Path, who: str) -> 
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=80, bbox_inches="tight", format="png")
     return path
+
+
+# ----------------------------------------------------------------------------------------------
+# A trained policy's meta-episode (`mamba-rl eval --show`, viz/policy_pictures.py)
+# ----------------------------------------------------------------------------------------------
+
+
+def centre_of_mass(env: gymnasium.Env, obs: Any, info: dict) -> np.ndarray:
+    """Where the agent is after an inner reset or step: its centre of mass (x, y)."""
+    return np.asarray(info["com_xy"], np.float64)
+
+
+def draw_trained(episode: dict[str, Any], path: Path, who: str) -> Path:
+    """The picture of a recorded meta-episode (``policy_meta_episode``)."""
+    drawn = {"task": float(episode["task"]), "paths": episode["paths"], "frame": episode["rendered"],
+             "sub_episode_returns": np.asarray(episode["sub_episode_returns"])}
+    return draw_episode(drawn, episode["env_id"], path, who=who)

@@ -1,0 +1,1 @@
+"""Escape Room: find the one door in a circular wall and get out."""

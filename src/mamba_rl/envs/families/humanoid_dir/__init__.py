@@ -1,0 +1,1 @@
+"""Humanoid-Dir: Gymnasium's MuJoCo humanoid walks in a hidden direction (the `mujoco` extra)."""

@@ -1,0 +1,1 @@
+"""Panda Reacher: panda-gym's Panda arm finds a hidden goal from images (the `panda` extra)."""

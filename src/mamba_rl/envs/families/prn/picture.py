@@ -1,0 +1,34 @@
+"""PRN's task in the meta-episode pictures: the goal half circle, the goal disc and the start (PRN-Wind's too)."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+from mamba_rl.envs.families.prn.env import PointRobotNavigation
+
+
+def draw_task(axes, env: PointRobotNavigation, task) -> None:
+    from matplotlib.patches import Circle
+
+    from mamba_rl.viz.trajectories import TASK_COLOUR
+
+    angles = np.linspace(0.0, np.pi, 200)
+    axes.plot(np.cos(angles), np.sin(angles), color="0.6", linestyle="--", linewidth=1)
+    axes.add_patch(Circle(tuple(task.goal), env.goal_radius, color=TASK_COLOUR, alpha=0.5))
+    axes.plot(*task.goal, marker="*", markersize=8, color="darkgoldenrod", linestyle="none")
+    axes.plot(0.0, 0.0, marker="s", markersize=4, color="black")  # the start of every sub-episode
+    axes.set_xlim(-1.4, 1.4)
+    axes.set_ylim(-0.4, 1.4)
+
+
+def position(env_state) -> jax.Array:
+    return env_state.position
+
+
+def figure_size(env) -> tuple[float, float]:
+    return (4.2, 3.4)
+
+
+def no_extra_kwargs(env) -> dict:
+    return {}

@@ -1,0 +1,1 @@
+"""PRN-Wind: PRN with a random wind on every step."""
