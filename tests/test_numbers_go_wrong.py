@@ -51,7 +51,7 @@ def test_a_non_finite_env_output_stops_the_run_and_keeps_its_checkpoints(tmp_pat
 def test_a_baseline_whose_losses_turn_non_finite_stops_without_saving(tmp_path):
     config = make_config("rl2", "PRN", {"steps": 9600, "eval_every": 2400, "checkpoint_every": 2400, "eval_tasks": 4,
                                         "tensorboard": False, "baseline": {"num_tasks": 8, "num_minibatches": 4}})
-    trainer = BaselineTrainer(config, tmp_path / "run", progress=False)
+    trainer = BaselineTrainer.new(config, tmp_path / "run", progress=False)
     real = trainer.agent.train_iterations
     calls = []
 

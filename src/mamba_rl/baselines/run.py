@@ -269,18 +269,28 @@ def _crossed(before: int, after: int, period: int) -> bool:
 class BaselineTrainer:
     """The stateful loop of one baseline run: the agent's compiled iterations, logging, evaluation, checkpoints."""
 
-    def __init__(self, config: Config | int | None, run_dir: str | Path, resume: bool = False,
-                 progress: bool | str = True):
-        """As ``train.Trainer``: with resume=True, config is None (keep the saved one) or a new step budget."""
-        from mamba_rl.train import StopSignals, requested_steps, resumed_config
-
-        self.run_dir, self.progress = Path(run_dir), progress
-        self._stop = StopSignals()  # installed while `train` runs
-        if resume:  # a checkpoint there, a budget not below what was done
-            config = resumed_config(self.run_dir, requested_steps(config))[1]
-        elif (self.run_dir / "config.json").exists():
-            raise FileExistsError(f"{self.run_dir} already holds a run; pass --resume to continue it or choose "
+    @classmethod
+    def new(cls, config: Config, run_dir: str | Path, progress: bool | str = True) -> BaselineTrainer:
+        """A new run of ``config`` in ``run_dir`` (which must not hold one yet), as ``train.Trainer.new``."""
+        if (Path(run_dir) / "config.json").exists():
+            raise FileExistsError(f"{run_dir} already holds a run; pass --resume to continue it or choose "
                                   f"another --logdir")
+        return cls(config, Path(run_dir), resuming=False, progress=progress)
+
+    @classmethod
+    def resume(cls, run_dir: str | Path, steps: int | None = None, progress: bool | str = True) -> BaselineTrainer:
+        """Continue the run in ``run_dir`` from its ``latest`` checkpoint with its saved config, as
+        ``train.Trainer.resume``; ``steps`` gives it a new budget (not below the env steps done)."""
+        from mamba_rl.train import resumed_config
+
+        return cls(resumed_config(Path(run_dir), steps)[1], Path(run_dir), resuming=True, progress=progress)
+
+    def __init__(self, config: Config, run_dir: Path, resuming: bool, progress: bool | str = True):
+        """Built by ``BaselineTrainer.new`` or ``BaselineTrainer.resume``."""
+        from mamba_rl.train import StopSignals
+
+        self.run_dir, self.progress = run_dir, progress
+        self._stop = StopSignals()  # installed while `train` runs
         self.config = config
         self.agent = build_baseline(config)  # a bad hyperparameter fails here, before anything is written
         self.loop = baseline_iterations(config, self.agent)  # the agent itself, or the host path's envs
@@ -293,7 +303,7 @@ class BaselineTrainer:
         self.iterations, self.best_return, self.wall_base = 0, -math.inf, 0.0
         self.last_eval: float | None = None
         self._pending: list[dict[str, float]] = []  # iteration rows not yet logged (log_every)
-        if resume:
+        if resuming:
             self._restore()
         self.run_dir.mkdir(parents=True, exist_ok=True)
         (self.run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
@@ -463,7 +473,10 @@ class _Display:
 def train_baseline(config: Config | int | None, run_dir: str | Path, resume: bool = False,
                    progress: bool | str = True) -> dict[str, Any]:
     """``train.train`` for a baseline config (``config.agent`` != "dreamer")."""
-    trainer = BaselineTrainer(config, run_dir, resume=resume, progress=progress)
+    from mamba_rl.train import requested_steps
+
+    trainer = (BaselineTrainer.resume(run_dir, requested_steps(config), progress) if resume
+               else BaselineTrainer.new(config, run_dir, progress))
     try:
         return trainer.train()
     finally:
