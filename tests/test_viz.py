@@ -95,5 +95,6 @@ def test_cli_show_default_output_name(tmp_path, monkeypatch):
 @pytest.mark.parametrize("env_id", ["NoSuchEnv-v9", "CartPole-v1"])
 def test_cli_show_unknown_id_is_a_clear_error(env_id, tmp_path, capsys):
     assert main(["envs", "--show", env_id, "--output", str(tmp_path / "x.png")]) == 2
-    assert "no scripted reference policy" in capsys.readouterr().err
+    error = capsys.readouterr().err
+    assert "no scripted reference policy" in error and "Rooms-3" in error and "Reacher-2" in error  # physics too
     assert not (tmp_path / "x.png").exists()

@@ -174,7 +174,11 @@ def draw_scripted_meta_episode(env_id: str, seed: int, path: str | Path) -> dict
     by the family's own picture (a physics family's ``FamilySpec.picture``) or by ``plot_meta_episode``. Returns
     ``{"path", "seed", "return", "sub_episode_returns"}``; ValueError for an id without a scripted policy."""
     family = family_of(env_id)
-    if family is not None and family.picture is not None:
+    if family is None or (family.picture is None and family.scripted is None):
+        aliases = [env.alias for spec in family_specs() if spec.picture or spec.scripted for env in spec.ids]
+        raise ValueError(f"no scripted reference policy for environment id {env_id!r}; ids with one (and their "
+                         f"mamba_rl/...-v0 ids, see `mamba-rl envs`): {', '.join(aliases)}")
+    if family.picture is not None:
         return load_target(family.picture)(canonical_id(env_id), seed, Path(path))
     episode = scripted_meta_episode(env_id, seed=seed)
     return {"path": plot_meta_episode(episode, path), "seed": seed, "return": episode["return"],
