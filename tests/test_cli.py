@@ -125,6 +125,20 @@ def test_cli_eval_writes_summary(cli_run, capsys):
     assert result["return_mean"] == pytest.approx(result["sub1_mean"] + result["sub2_mean"], abs=1e-6)
 
 
+@pytest.mark.slow
+def test_cli_eval_with_sampled_actions_keeps_the_mode_file(cli_run, capsys):
+    run_dir, code = cli_run
+    assert code == 0
+    assert main(["eval", str(run_dir), "--episodes", "4", "--seed", "3"]) == 0
+    mode = json.loads((run_dir / "eval_best.json").read_text())
+    assert main(["eval", str(run_dir), "--episodes", "4", "--seed", "3", "--sample-actions"]) == 0
+    sampled = json.loads((run_dir / "eval_best_sampled.json").read_text())
+    assert mode["actions"] == "mode" and sampled["actions"] == "sampled"
+    assert json.loads((run_dir / "eval_best.json").read_text()) == mode  # not overwritten
+    assert sampled["task_set_hash"] == mode["task_set_hash"]  # the same tasks, other actions
+    assert sampled["returns"] != mode["returns"]
+
+
 def _capture_resumed_steps(monkeypatch):
     """Replaces Trainer.train so that a resume only reports the step budget it would train to."""
     from mamba_rl.train import Trainer

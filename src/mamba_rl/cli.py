@@ -172,7 +172,7 @@ def _resumed_budget(args: argparse.Namespace, overrides: dict, run_dirs: list[Pa
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from mamba_rl.evaluate import HELD_OUT_SEED, evaluate_policy, load_policy
+    from mamba_rl.evaluate import HELD_OUT_SEED, Policy, evaluate_policy, load_policy
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -180,13 +180,19 @@ def _eval(args: argparse.Namespace) -> int:
         raise ValueError("--out applies to --show only")
     if args.episodes < 1:
         raise ValueError(f"--episodes must be at least 1 (held-out tasks, one meta-episode each), got {args.episodes}")
-    out = Path(args.output) if args.output else Path(args.run_dir) / f"eval_{args.checkpoint}.json"
+    suffix = "_sampled" if args.sample_actions else ""  # never over the mode's file, which sweeps and reports read
+    out = Path(args.output) if args.output else Path(args.run_dir) / f"eval_{args.checkpoint}{suffix}.json"
     if args.output and not out.parent.is_dir():  # checked before the evaluation, not after it
         raise FileNotFoundError(f"--output {out}: no directory {out.parent}; create it or choose another path")
     if out.is_dir():
         raise IsADirectoryError(f"--output {out} is a directory; give a file path (e.g. {out / 'eval.json'})")
     seed = HELD_OUT_SEED if args.seed is None else args.seed
     policy = load_policy(args.run_dir, args.checkpoint)
+    if args.sample_actions:
+        if not isinstance(policy, Policy):
+            raise ValueError("--sample-actions applies to MAMBA / Dreamer runs; a baseline is scored with its "
+                             "deterministic policy")
+        policy.explore = True
     columns = (TextColumn(f"evaluating {args.episodes} held-out tasks"), BarColumn(), TimeElapsedColumn(),
                TimeRemainingColumn())
     with Progress(*columns, transient=True) as progress:
@@ -195,7 +201,8 @@ def _eval(args: argparse.Namespace) -> int:
                                  on_progress=lambda done, total: progress.update(task, completed=done, total=total))
     summary = result.summary()
     _print_summary(summary, f"{args.run_dir} [{args.checkpoint}] on {args.episodes} held-out tasks")
-    out.write_text(json.dumps({"checkpoint": args.checkpoint, "seed": args.seed, **summary,
+    out.write_text(json.dumps({"checkpoint": args.checkpoint, "seed": args.seed,
+                               "actions": "sampled" if args.sample_actions else "mode", **summary,
                                "returns": result.returns.tolist(),  # [n]
                                "sub_returns": result.sub_returns.tolist()}, indent=2))  # [n][K]
     print(f"written to {out}")
@@ -391,14 +398,19 @@ def _add_train_parser(sub) -> None:
 def _add_eval_parser(sub) -> None:
     """`mamba-rl eval`."""
     e = sub.add_parser("eval", help="evaluate a trained run on held-out tasks",
-                       description="Evaluate a run's checkpoint on held-out tasks (deterministic policy) and print"
+                       description="Evaluate a run's checkpoint on held-out tasks (the actor's mode; --sample-actions: "
+                                   "sampled actions) and print"
                                    " mean +- std of the total and per-sub-episode returns; writes a JSON file.")
     e.add_argument("run_dir", help="a run directory written by `mamba-rl train`")
     e.add_argument("--checkpoint", choices=("best", "latest"), default="best", help="which checkpoint (best)")
     e.add_argument("--episodes", type=_int, default=1000, help="held-out tasks, one meta-episode each (1000)")
     e.add_argument("--seed", type=_seed, default=None,
                    help="seed of the held-out task set (default: the fixed set used during training)")
-    e.add_argument("--output", default=None, help="JSON file to write (default RUN_DIR/eval_CHECKPOINT.json)")
+    e.add_argument("--output", default=None, help="JSON file to write (default RUN_DIR/eval_CHECKPOINT.json, with "
+                                                  "--sample-actions RUN_DIR/eval_CHECKPOINT_sampled.json)")
+    e.add_argument("--sample-actions", action="store_true",
+                   help="score actions sampled from the actor, as the training envs are collected, instead of its "
+                        "mode (the paper's and the default)")
     e.add_argument("--show", action="store_true",
                    help="also draw the policy's meta-episode on the first held-out task, as `envs --show` draws the "
                         "scripted one (PNG; for an image env also a GIF of what the agent saw)")
@@ -425,8 +437,8 @@ def _add_envs_parser(sub) -> None:
     v.add_argument("--json", action="store_true", help="print JSON instead of a table")
     v.add_argument("--show", metavar="ID", default=None,
                    help="save a picture of the scripted reference policy's meta-episode on one held-out task "
-                        "of ID (PRN, PRN-Wind, EscapeRoom, Rooms-N or their mamba_rl/... ids); prints the "
-                        "path and the returns")
+                        "of ID (any id or alias `mamba-rl envs` lists; a physics family needs its extra); prints "
+                        "the path and the returns")
     v.add_argument("--output", metavar="FILE", default=None,
                    help="PNG to write with --show (default DIR/ID_meta_episode.png, '/' replaced by '_')")
     v.add_argument("--out", metavar="DIR", default=None,
