@@ -195,18 +195,15 @@ PRESET_ENV_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
 def env_family(env_id: str) -> str | None:
     """The family name of a built-in id or alias ('Rooms-3' -> 'Rooms'), the key of the per-family settings
     (``PRESET_ENV_DEFAULTS``, the baselines'); None for any other id."""
-    from mamba_rl.envs.registry import family_of  # the env stack, only once a config is made
-
-    family = family_of(env_id)
+    family = _family_of(env_id)
     return None if family is None else family.name
 
 
-def env_defaults(env_id: str) -> dict[str, Any]:
-    """The run config's settings for ``env_id``'s family (its ``spec.py``: the reference's per-environment config)."""
-    from mamba_rl.envs.registry import family_of
+def _family_of(env_id: str):
+    """The FamilySpec of a built-in id (its ``training_defaults``: the reference's per-environment config), or None."""
+    from mamba_rl.envs.registry import family_of  # the env stack, only once a config is made
 
-    family = family_of(env_id)
-    return {} if family is None else dict(family.training_defaults)
+    return family_of(env_id)
 
 
 def parse_value(name: str, text: str) -> Any:
@@ -281,9 +278,10 @@ def make_config(preset: str = "mamba", env_id: str = "PRN", overrides: dict[str,
     if not isinstance(env_id, str) or not env_id.strip():
         raise ConfigError(f"env_id must be an environment id (see `mamba-rl envs`), got {env_id!r}")
     values: dict[str, Any] = {"env_id": env_id, "preset": preset}
-    values.update(env_defaults(env_id))
+    family = _family_of(env_id)
+    values.update({} if family is None else family.training_defaults)
     values.update(PRESETS[preset])
-    values.update(PRESET_ENV_DEFAULTS.get(preset, {}).get(env_family(env_id), {}))
+    values.update(PRESET_ENV_DEFAULTS.get(preset, {}).get(None if family is None else family.name, {}))
     overrides = dict(overrides or {})
     for name in MAPPING_FIELDS:  # merged into the preset's mapping, key by key
         if name in overrides and not isinstance(overrides[name], dict):

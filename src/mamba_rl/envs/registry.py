@@ -245,8 +245,8 @@ def _register_families() -> None:
 
 def family_of(env_id: str) -> FamilySpec | None:
     """The record of the built-in family an id or alias belongs to ('Rooms-3' -> Rooms-N's); None for any other id
-    (a user's Gymnasium env, 'module:Env-v0', or an unknown id)."""
-    _register_families()
+    (a user's Gymnasium env, 'module:Env-v0', or an unknown id). An id not registered yet makes `canonical_id`
+    look for new family folders first."""
     return _FAMILY_OF.get(canonical_id(env_id))
 
 

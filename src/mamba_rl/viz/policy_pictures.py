@@ -27,7 +27,7 @@ from mamba_rl.envs.core import to_numpy_tree
 from mamba_rl.envs.meta import augment_observation
 from mamba_rl.envs.observations import IMAGE_KEY
 from mamba_rl.envs.families import family_specs
-from mamba_rl.envs.family import load_target
+from mamba_rl.envs.family import FamilySpec, load_target
 from mamba_rl.envs.registry import canonical_id, family_of, make_functional, make_vector
 from mamba_rl.evaluate import HELD_OUT_SEED, Policy
 from mamba_rl.run_setup import make_env
@@ -82,8 +82,7 @@ def policy_meta_episode(policy: Policy, task_seed: int = HELD_OUT_SEED) -> dict[
     config = policy.config
     family = family_of(config.env_id)
     if family is not None and family.trained_position is not None:
-        return _physics_meta_episode(policy, canonical_id(config.env_id), load_target(family.trained_position),
-                                     task_seed)
+        return _physics_meta_episode(policy, canonical_id(config.env_id), family, task_seed)
     env = make_functional(config.env_id, **config.env_kwargs)
     if scripted_family(env) is None:
         known = ", ".join(spec.title for spec in family_specs() if spec.scripted or spec.trained_position)
@@ -124,10 +123,11 @@ def _functional_meta_episode(policy: Policy, env, task_seed: int) -> dict[str, A
             "sub_episode_returns": sub_returns, "return": float(sub_returns.sum()), "frames": None}
 
 
-def _physics_meta_episode(policy: Policy, gym_id: str, position: Callable, task_seed: int) -> dict[str, Any]:
+def _physics_meta_episode(policy: Policy, gym_id: str, family: FamilySpec, task_seed: int) -> dict[str, Any]:
     config = policy.config
     task = held_out_task(policy, task_seed)
     recorders: list[_RecordPositions] = []
+    position = load_target(family.trained_position)
 
     def record(inner: gymnasium.Env) -> gymnasium.Env:
         recorders.append(_RecordPositions(inner, position))
@@ -155,7 +155,7 @@ def _physics_meta_episode(policy: Policy, gym_id: str, position: Callable, task_
                 break
         inner = recorder.unwrapped
         paths = [np.stack(path) for path in recorder.paths]
-        rendered = _render(inner) if family_of(gym_id).trained_render else None
+        rendered = _render(inner) if family.trained_render else None
     finally:
         env.close()
     return {"kind": "physics", "env_id": config.env_id, "gym_id": gym_id, "inner": inner, "task": task,
