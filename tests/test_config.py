@@ -84,7 +84,9 @@ def test_mamba_fast_is_the_paper_agent_with_its_documented_changes_only():
     changed = {k: fast[k] for k in fast if fast[k] != paper[k]}
     assert changed == {"preset": "mamba-fast", "model_lr": 1e-3, "wm_reward_indices": 0.25,
                        "reward_head_input": "deter", "imag_horizon": 10, "imag_starts": 64, "actor_lr": 1e-4,
-                       "critic_lr": 3e-4}
+                       "critic_lr": 3e-4, "train_ratio": 0.02}
+    assert make_config("mamba-fast", "Rooms-3").train_ratio == make_config("mamba", "Rooms-3").train_ratio  # PRN's only
+    assert make_config("mamba-fast", "PRN", {"train_ratio": 0.01}).train_ratio == 0.01  # the user's override wins
     assert paper["wm_reward_indices"] == 0.0  # the paper's uniform loss indices
     assert paper["reward_head_input"] == "features"  # the paper's reward head on [stoch, deter]
 

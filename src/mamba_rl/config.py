@@ -185,8 +185,11 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 # Per-preset, per-family settings applied after the preset (before the user's overrides): the tiny preset's short
-# sub-episodes (PRN's goal is 10 steps away, so 30 steps still leave room to search the half circle).
+# sub-episodes (PRN's goal is 10 steps away, so 30 steps still leave room to search the half circle), and
+# mamba-fast's two updates per 300 PRN steps (its learning follows the update count: 202.5 at 500k real steps with
+# train_ratio 0.02 against 151.4 with 0.01, seed 0; benchmarks/README.md, "`mamba-fast` on PRN").
 PRESET_ENV_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
+    "mamba-fast": {"PRN": dict(train_ratio=0.02)},
     "mamba-tiny": {"PRN": dict(env_kwargs={"sub_episode_length": 30}),
                    "PRN-Wind": dict(env_kwargs={"sub_episode_length": 30})},
 }
