@@ -37,9 +37,11 @@ def test_tiny_training_run_per_family(tmp_path, env_id, expect_discrete):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("env_id", ["VisualReacher", "PandaReacher"])
+@pytest.mark.parametrize("env_id", ["VisualReacher"])
 def test_tiny_training_run_on_the_image_families(tmp_path, env_id):
-    """The 64 x 64 pixel families train end to end through the conv encoder and evaluate."""
+    """A 64 x 64 pixel family trains end to end through the conv encoder and evaluates. PandaReacher takes the same
+    path with another renderer (~50 s more of the suite): its meta-episodes and an agent acting on its images are
+    tested in test_envs_panda.py and test_results_pictures.py."""
     env_kwargs = {"sub_episode_length": 6, "num_sub_episodes": 2}
     overrides = {**TINY, "steps": 36, "cnn_depth": 4, "env_kwargs": env_kwargs, "imag_starts": 4, "wm_indices": 4}
     config = make_config("mamba", env_id, overrides)
@@ -49,4 +51,4 @@ def test_tiny_training_run_on_the_image_families(tmp_path, env_id):
     assert policy.agent.image_shape == (64, 64, 3) and policy.agent.obs_dim == 2  # [last reward, t / H]
     obs = {"vector": np.zeros((2, 2), np.float32), "image": np.zeros((2, 64, 64, 3), np.uint8)}
     actions = policy.act(obs, np.ones(2, bool))
-    assert actions.shape == (2, 3 if env_id == "PandaReacher" else 2) and np.all(np.abs(actions) <= 1.0)
+    assert actions.shape == (2, 2) and np.all(np.abs(actions) <= 1.0)
