@@ -155,6 +155,17 @@ def reexec_driver(python: str, threads: int) -> None:
 # ---------------------------------------------------------------------------------------------------------
 
 
+def reaches_as_far(rows: list[dict], saved: Path) -> bool:
+    """Whether a curve reaches at least as many real env steps as the one saved at `saved` (a restarted run must not
+    overwrite a longer curve of an earlier one; it is copied once it gets as far)."""
+    try:
+        saved_rows = json.loads(saved.read_text())["rows"]
+        saved_steps = max((row["real_env_steps"] for row in saved_rows), default=0)
+    except (OSError, ValueError, KeyError, TypeError):
+        return True
+    return max((row["real_env_steps"] for row in rows), default=0) >= saved_steps
+
+
 def prepare_reference_copy(reference_dir: Path, target: Path, extra_patches=()) -> Path:
     if not (reference_dir / "dreamer.py").exists() or not (reference_dir / "configs.yaml").exists():
         sys.exit(f"{reference_dir} does not look like a checkout of zoharri/mamba (no dreamer.py / configs.yaml)")
@@ -452,7 +463,7 @@ def run_driver(args) -> None:
                 "patches": [reason for *_, reason in PATCHES], "runtime_changes": RUNTIME_CHANGES,
                 "rows": curve}
         write_json_atomic(out / "curve.json", data)
-        if not args.no_curve_copy:
+        if not args.no_curve_copy and reaches_as_far(curve, CURVE_COPY):
             write_json_atomic(CURVE_COPY, data)
 
     eval_policy = functools.partial(agent, training=False)
