@@ -66,6 +66,27 @@ class EvalResult:
                 "sub_returns": self.sub_returns.tolist()}  # [n][K]
 
 
+class SubEpisodeTally:
+    """The rewards of one meta-episode per env, summed by the sub-episode they were earned in: `add(step)` after
+    each env step (a reset's step and an env past its meta-episode's last step add nothing)."""
+
+    def __init__(self, num_envs: int, num_sub_episodes: int):
+        self.sub = np.zeros(num_envs, np.int64)  # [N] sub-episode of the next reward
+        self.done = np.zeros(num_envs, bool)  # [N] meta-episode over
+        self.sub_returns = np.zeros((num_envs, num_sub_episodes))  # [N, K]
+
+    def add(self, step) -> None:
+        live = ~self.done & ~step.is_first
+        np.add.at(self.sub_returns, (np.flatnonzero(live), self.sub[live]), step.reward[live])
+        self.done |= step.is_last
+        self.sub = np.where(live, step.sub_episode, self.sub)
+
+
+def padded_tasks(tasks: list, num_envs: int) -> list:
+    """`tasks` repeated to fill `num_envs` envs (the last round of an evaluation is short)."""
+    return [tasks[i % len(tasks)] for i in range(num_envs)]
+
+
 def run_meta_episodes(env: VectorMetaEnv, tasks: list, policy_step: Callable, carry: Any,
                       on_step: Callable[[], None] | None = None) -> EvalResult:
     """Run one meta-episode per task (len(tasks) <= env.num_envs) and record rewards by sub-episode.
@@ -73,23 +94,17 @@ def run_meta_episodes(env: VectorMetaEnv, tasks: list, policy_step: Callable, ca
     policy_step(carry, obs [N, D], is_first [N]) -> (actions, carry); on_step() is called after every env step.
     """
     n = len(tasks)
-    padded = [tasks[i % n] for i in range(env.num_envs)]  # repeat tasks when the last chunk is short
-    obs = env.reset(tasks=padded)
+    obs = env.reset(tasks=padded_tasks(tasks, env.num_envs))
     is_first = np.ones(env.num_envs, bool)
-    sub = np.zeros(env.num_envs, np.int64)
-    done = np.zeros(env.num_envs, bool)
-    sub_returns = np.zeros((env.num_envs, env.num_sub_episodes))
-    while not done[:n].all():
+    tally = SubEpisodeTally(env.num_envs, env.num_sub_episodes)
+    while not tally.done[:n].all():
         actions, carry = policy_step(carry, obs, is_first)
         step = env.step(actions)
-        live = ~done & ~step.is_first
-        np.add.at(sub_returns, (np.flatnonzero(live), sub[live]), step.reward[live])
-        done |= step.is_last
-        sub = np.where(live, step.sub_episode, sub)
+        tally.add(step)
         obs, is_first = step.obs, step.is_first
         if on_step is not None:
             on_step()
-    return EvalResult(sub_returns[:n].sum(-1), sub_returns[:n])
+    return EvalResult(tally.sub_returns[:n].sum(-1), tally.sub_returns[:n])
 
 
 class Policy:
@@ -200,5 +215,5 @@ def load_checkpoint(run_dir: str | Path, checkpoint: str = "best", seed: int = 0
     return Policy(agent, state, seed=seed), metadata
 
 
-__all__ = ["EvalResult", "Policy", "evaluate_policy", "load_checkpoint", "load_policy", "run_meta_episodes",
+__all__ = ["EvalResult", "Policy", "SubEpisodeTally", "evaluate_policy", "load_checkpoint", "load_policy", "run_meta_episodes",
            "task_set_hash", "CheckpointError", "HELD_OUT_SEED"]

@@ -22,7 +22,7 @@ from mamba_rl.baselines.host_path import action_inputs, first_view, view_after
 from mamba_rl.baselines.rollout import PolicyObservation, advance, first_observation
 from mamba_rl.envs.meta import MetaEpisodeFn
 from mamba_rl.envs.vector import FunctionalVectorEnv, VectorMetaEnv
-from mamba_rl.evaluate import EVAL_BATCH, HELD_OUT_SEED, EvalResult, task_set_hash
+from mamba_rl.evaluate import EVAL_BATCH, HELD_OUT_SEED, EvalResult, SubEpisodeTally, padded_tasks, task_set_hash
 
 # deterministic_step(params, carry [N, ...], observation [N]) -> (carry, env action [N, ...])
 DeterministicStep = Callable[[Any, Any, PolicyObservation], tuple[Any, jax.Array]]
@@ -81,22 +81,17 @@ def run_host_meta_episodes(env: VectorMetaEnv, tasks: list, step_fn: Callable, p
     """One meta-episode per task (len(tasks) <= env.num_envs) with the jitted ``deterministic_step`` ``step_fn``:
     the returns of each sub-episode, f64[len(tasks), K] (``evaluate.run_meta_episodes``'s bookkeeping)."""
     n = len(tasks)
-    padded = [tasks[i % n] for i in range(env.num_envs)]  # repeat tasks when the last round is short
-    view = first_view(env.reset(tasks=padded), env.action_dim)
+    view = first_view(env.reset(tasks=padded_tasks(tasks, env.num_envs)), env.action_dim)
     carry = initial_carry
-    sub = np.zeros(env.num_envs, np.int32)
-    done = np.zeros(env.num_envs, bool)
-    sub_returns = np.zeros((env.num_envs, env.num_sub_episodes))
-    while not done[:n].all():
+    tally = SubEpisodeTally(env.num_envs, env.num_sub_episodes)
+    while not tally.done[:n].all():
         carry, to_env = step_fn(params, carry, view)
         to_env = np.asarray(to_env)
         step = env.step(to_env)
-        live = ~done & ~step.is_first
-        np.add.at(sub_returns, (np.flatnonzero(live), sub[live]), step.reward[live])
-        done |= step.is_last
+        sub = tally.sub.astype(np.int32)  # [N] the sub-episode the step was taken in
+        tally.add(step)
         view = view_after(step, action_inputs(to_env, env.action_dim, env.discrete), sub)
-        sub = np.asarray(step.sub_episode, np.int32)
-    return sub_returns[:n]
+    return tally.sub_returns[:n]
 
 
 class HostHeldOutEvaluator:
