@@ -26,7 +26,8 @@ from pathlib import Path
 
 EARLIER = ["init_scheme=lecun", "reconstruction_window=0", "kl_steps=indices", "imag_horizon=3",
            "pretrain_updates=100", "initial_wm_horizon=50", "wm_horizon_steps=200000"]
-# mamba-fast's changes to mamba on PRN (config.PRESETS and PRESET_ENV_DEFAULTS), as (name, mamba-fast's value, mamba's value) overrides
+# mamba-fast's changes to mamba on PRN (config.PRESETS and PRESET_ENV_DEFAULTS), as
+# (name, mamba-fast's value, mamba's value) overrides
 LEVERS = [("model_lr", ["model_lr=1e-3"], ["model_lr=1e-4"]),
           ("reward_indices", ["wm_reward_indices=0.25"], ["wm_reward_indices=0"]),
           ("reward_head_deter", ["reward_head_input=deter"], ["reward_head_input=features"]),

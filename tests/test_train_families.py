@@ -37,11 +37,11 @@ def test_tiny_training_run_per_family(tmp_path, env_id, expect_discrete):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("env_id", ["VisualReacher"])
-def test_tiny_training_run_on_the_image_families(tmp_path, env_id):
-    """A 64 x 64 pixel family trains end to end through the conv encoder and evaluates. PandaReacher takes the same
-    path with another renderer (~50 s more of the suite): its meta-episodes and an agent acting on its images are
-    tested in test_envs_panda.py and test_results_pictures.py."""
+def test_tiny_training_run_on_a_pixel_family(tmp_path):
+    """A 64 x 64 pixel family (VisualReacher) trains end to end through the conv encoder and evaluates.
+    PandaReacher takes the same path with another renderer (~50 s more of the suite): its meta-episodes and an agent
+    acting on its images are tested in test_envs_panda.py and test_results_pictures.py."""
+    env_id = "VisualReacher"
     env_kwargs = {"sub_episode_length": 6, "num_sub_episodes": 2}
     overrides = {**TINY, "steps": 36, "cnn_depth": 4, "env_kwargs": env_kwargs, "imag_starts": 4, "wm_indices": 4}
     config = make_config("mamba", env_id, overrides)

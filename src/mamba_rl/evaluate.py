@@ -215,5 +215,5 @@ def load_checkpoint(run_dir: str | Path, checkpoint: str = "best", seed: int = 0
     return Policy(agent, state, seed=seed), metadata
 
 
-__all__ = ["EvalResult", "Policy", "SubEpisodeTally", "evaluate_policy", "load_checkpoint", "load_policy", "run_meta_episodes",
-           "task_set_hash", "CheckpointError", "HELD_OUT_SEED"]
+__all__ = ["EvalResult", "Policy", "SubEpisodeTally", "evaluate_policy", "load_checkpoint", "load_policy",
+           "run_meta_episodes", "task_set_hash", "CheckpointError", "HELD_OUT_SEED"]
