@@ -115,6 +115,8 @@ def test_cli_eval_writes_summary(cli_run, capsys):
     assert "written to" in out
     result = json.loads((run_dir / "eval_best.json").read_text())
     assert result["checkpoint"] == "best" and result["episodes"] == 5
+    final = json.loads((run_dir / "eval_final.json").read_text())  # the best is from this evaluation or an earlier one
+    assert 0 < result["checkpoint_env_steps"] <= final["env_steps"] and result["checkpoint_updates"] >= 0
     for key in ("return_mean", "return_std", "sub1_mean", "sub1_std", "sub2_mean", "sub2_std"):
         assert np.isfinite(result[key]), key
     assert "sub3_mean" not in result  # K = 2

@@ -172,7 +172,7 @@ def _resumed_budget(args: argparse.Namespace, overrides: dict, run_dirs: list[Pa
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from mamba_rl.evaluate import HELD_OUT_SEED, Policy, evaluate_policy, load_policy
+    from mamba_rl.evaluate import HELD_OUT_SEED, Policy, evaluate_policy, load_checkpoint
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -187,7 +187,8 @@ def _eval(args: argparse.Namespace) -> int:
     if out.is_dir():
         raise IsADirectoryError(f"--output {out} is a directory; give a file path (e.g. {out / 'eval.json'})")
     seed = HELD_OUT_SEED if args.seed is None else args.seed
-    policy = load_policy(args.run_dir, args.checkpoint)
+    policy, metadata = load_checkpoint(args.run_dir, args.checkpoint)
+    trained = {"checkpoint_env_steps": metadata.get("env_steps"), "checkpoint_updates": metadata.get("updates")}
     if args.sample_actions:
         if not isinstance(policy, Policy):
             raise ValueError("--sample-actions applies to MAMBA / Dreamer runs; a baseline is scored with its "
@@ -200,8 +201,9 @@ def _eval(args: argparse.Namespace) -> int:
         result = evaluate_policy(policy, args.episodes, seed,
                                  on_progress=lambda done, total: progress.update(task, completed=done, total=total))
     summary = result.summary()
-    _print_summary(summary, f"{args.run_dir} [{args.checkpoint}] on {args.episodes} held-out tasks")
-    out.write_text(json.dumps({"checkpoint": args.checkpoint, "seed": args.seed,
+    at = "" if trained["checkpoint_env_steps"] is None else f", {trained['checkpoint_env_steps']:,} env steps"
+    _print_summary(summary, f"{args.run_dir} [{args.checkpoint}{at}] on {args.episodes} held-out tasks")
+    out.write_text(json.dumps({"checkpoint": args.checkpoint, **trained, "seed": args.seed,
                                "actions": "sampled" if args.sample_actions else "mode", **summary,
                                "returns": result.returns.tolist(),  # [n]
                                "sub_returns": result.sub_returns.tolist()}, indent=2))  # [n][K]
