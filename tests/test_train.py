@@ -145,6 +145,24 @@ def test_run_writes_replay_files(base_run):
         assert bool(episode["is_last"][-1])
 
 
+@pytest.mark.parametrize("terminal", [False, True])
+def test_the_meta_episode_end_is_stored_as_terminal_only_when_asked(tmp_path, terminal):
+    config = run_config(meta_episode_end_terminal=terminal, prefill_episodes=100, steps=100_000)
+    trainer = Trainer.new(config, tmp_path / "run", progress=False)
+    try:
+        trainer.start_collection()
+        while trainer.replay.num_episodes < 4:  # random prefill actions: nothing compiles
+            trainer.collect(trainer.policy_actions())
+    finally:
+        trainer.close()
+    files = sorted((tmp_path / "run" / "replay").glob("*.npz"))
+    assert len(files) == 4
+    for f in files:
+        with np.load(f) as episode:
+            assert episode["is_terminal"].tolist() == [False] * META_LENGTH + [terminal]
+            assert bool(episode["is_last"][-1])
+
+
 @pytest.mark.slow
 def test_run_writes_checkpoints(base_run):
     checkpointer = Checkpointer(base_run["run_dir"] / "checkpoints")

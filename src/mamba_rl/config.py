@@ -105,6 +105,10 @@ class Config:
                                "imag_horizon - 1 imagined transitions, actor and critic losses at the first "
                                "imag_horizon - 1 states")
     discount: float = _f(0.997, "discount")
+    meta_episode_end_terminal: bool = _f(False, "store the last step of each meta-episode as terminal (continue "
+                                                "target 0), so that the critic learns the value of what is left of "
+                                                "the meta-episode; off: a time-limit truncation, bootstrapped past "
+                                                "the end, as the reference and DreamerV3 do (not the paper when on)")
     lambda_: float = _f(0.95, "lambda of the lambda-returns")
     actor_entropy: float = _f(3e-4, "actor entropy bonus")
     actor_min_std: float = _f(0.1, "minimum std of the continuous actor")

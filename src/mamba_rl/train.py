@@ -546,12 +546,13 @@ class Trainer:
         step = env.step(self.agent.env_actions(actions))
         check_finite_step(step, self.config.env_id, self.env_steps, self.checkpointer)
         stored_actions = actions.astype(np.float32)
+        is_terminal = step.is_terminal | (step.is_last & self.config.meta_episode_end_terminal)  # bool[N]
         for i in range(env.num_envs):
             if step.is_first[i]:
                 self.builder.start(i, take(step.obs, i), env.action_dim)
                 continue
             episode = self.builder.append(i, take(step.obs, i), stored_actions[i], step.reward[i], step.is_last[i],
-                                          step.is_terminal[i])
+                                          is_terminal[i])
             if episode is not None:
                 self.replay.add(episode)
                 self.finished_returns.append(float(episode["reward"].sum()))  # the first entry's reward is 0
