@@ -155,7 +155,8 @@ def test_eval_show_draws_the_trained_run(tmp_path, capsys):
     capsys.readouterr()
     assert main(["eval", str(run_dir), "--episodes", "2", "--show", "--checkpoint", "latest"]) == 0
     out = capsys.readouterr().out
-    assert f"[latest]" in out and f"picture written to {run_dir / 'pictures' / 'meta_episode_latest.png'}" in out
+    assert "[latest," in out  # the table title: "RUN [latest, N env steps] on ..."
+    assert f"picture written to {run_dir / 'pictures' / 'meta_episode_latest.png'}" in out
     assert (run_dir / "pictures" / "meta_episode_latest.png").is_file()
 
 
