@@ -3,13 +3,17 @@ determinism. Tiny networks only (one train_step compile per action type)."""
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from mamba_rl.config import make_config
-from mamba_rl.dreamer.agent import DreamerAgent, PolicyCarry
+from mamba_rl.dreamer import agent as agent_module
+from mamba_rl.dreamer.agent import LOOP_ONLY_FIELDS, DreamerAgent, PolicyCarry
 from mamba_rl.dreamer.world_model import Batch
 
 # The same tiny settings (and obs 4 / action 2 / T 21 batches) as the trainer tests, so that a shared
@@ -286,3 +290,29 @@ def test_compute_dtype_is_validated():
 
     with pytest.raises(ConfigError, match="compute_dtype"):
         tiny_config(compute_dtype="float16")
+
+
+# ----------------------------------------------------------------------------- programs shared within a process
+
+def test_agents_that_differ_only_in_loop_fields_share_compiled_programs(monkeypatch):
+    first = DreamerAgent(tiny_config(seed=0), OBS_DIM, 2, discrete=False)
+    later = DreamerAgent(tiny_config(seed=3, steps=777, train_ratio=0.3, eval_tasks=7), OBS_DIM, 2, discrete=False)
+    assert later.train_step is first.train_step and later.act is first.act
+    for other in (DreamerAgent(tiny_config(seed=3, model_lr=2e-4), OBS_DIM, 2, discrete=False),
+                  DreamerAgent(tiny_config(seed=3), OBS_DIM, 3, discrete=False)):
+        assert other.train_step is not first.train_step
+    # the seed is an argument of the shared programs: the initial values are a fresh agent's of that seed
+    monkeypatch.setattr(agent_module, "_PROGRAMS", {})
+    fresh = DreamerAgent(tiny_config(seed=3), OBS_DIM, 2, discrete=False)
+    assert fresh.train_step is not first.train_step
+    assert not any_leaf_differs(later.init_state(), fresh.init_state())
+    assert any_leaf_differs(first.init_state(), fresh.init_state())
+
+
+def test_the_agent_reads_no_loop_only_field():
+    """A program shared across `LOOP_ONLY_FIELDS` is only right while the agent's code never reads them."""
+    reads = set()
+    for path in Path(agent_module.__file__).parent.glob("*.py"):
+        reads |= set(re.findall(r"\b(?:c|config)\.([a-z_]+)", path.read_text()))
+    assert "model_lr" in reads and "imag_starts" in reads  # the pattern sees the reads
+    assert reads & LOOP_ONLY_FIELDS == {"seed"}  # the seed only as the initial values' argument

@@ -9,6 +9,7 @@ run time (a `jax.jit` over split state is ~10x cheaper per call than `nnx.jit`).
 from __future__ import annotations
 
 import functools
+import json
 from typing import NamedTuple
 
 import jax
@@ -101,6 +102,23 @@ def critic_loss_kwargs(c: Config) -> dict:
     return dict(bins=c.bins, slow_critic_reg=c.slow_critic_reg)
 
 
+# Config fields the agent's networks, losses and optimisers never read (the seed only as the argument of the initial
+# values): agents that differ only in these share one set of jitted functions in a process, so the next seed of a
+# sweep in a pool worker, or the next run of a notebook, neither traces nor compiles again. The last few configs are
+# kept.
+LOOP_ONLY_FIELDS = frozenset({
+    "seed", "steps", "num_envs", "train_ratio", "prefill_episodes", "pretrain_updates", "replay_capacity",
+    "eval_every", "eval_tasks", "checkpoint_every", "log_every", "tensorboard", "wandb", "preset"})
+_PROGRAMS: dict = {}
+_PROGRAMS_KEPT = 8
+
+
+def program_key(config: Config, obs_dim: int, action_dim: int, discrete: bool, image_shape) -> str:
+    """What selects an agent's compiled programs: its config less `LOOP_ONLY_FIELDS`, and its shapes."""
+    fields = {name: value for name, value in config.to_dict().items() if name not in LOOP_ONLY_FIELDS}
+    return json.dumps([fields, obs_dim, action_dim, discrete, image_shape], sort_keys=True, default=str)
+
+
 class DreamerAgent:
     """MAMBA / Dreamer agent for a vector observation of `obs_dim` and `action_dim` actions.
 
@@ -113,21 +131,35 @@ class DreamerAgent:
         self.config, self.obs_dim, self.action_dim, self.discrete = config, obs_dim, action_dim, discrete
         self.image_shape = None if image_shape is None else tuple(int(n) for n in image_shape)
         self.reinforce = uses_reinforce(config, discrete)
+        key = program_key(config, obs_dim, action_dim, discrete, self.image_shape)
+        programs = _PROGRAMS.pop(key, None) or self._build_programs()
+        _PROGRAMS[key] = programs  # most recently used last
+        while len(_PROGRAMS) > _PROGRAMS_KEPT:
+            _PROGRAMS.pop(next(iter(_PROGRAMS)))
+        for name, value in programs.items():
+            setattr(self, name, value)
+        self._initial = self._initial_values(jnp.asarray(config.seed, jnp.uint32))
+
+    def _build_programs(self) -> dict:
+        """The graphs, optimisers and jitted functions of this agent's config (they read no field of
+        `LOOP_ONLY_FIELDS`, so another agent differing only in those may run them)."""
+        config = self.config
         # The graphs from abstract modules; the initial values in ONE compiled call (built eagerly, each parameter's
         # initialiser compiles on its own: ~100 small compiles; the values are bit-identical either way). The seed
         # is an argument, not a constant, so that seeds of one config share the compiled program.
         graphs = nnx.eval_shape(lambda: self._modules(config.seed))
-        self._wm_graph, self._actor_graph, self._critic_graph = (nnx.graphdef(module) for module in graphs)
-        initial_values = jax.jit(lambda seed: tuple(_pure(module) for module in self._modules(seed)))
-        self._initial = initial_values(jnp.asarray(config.seed, jnp.uint32))
-        self.wm_tx = _adam(config.model_lr, config.model_eps, config.model_clip)
-        self.actor_tx = _adam(config.actor_lr, config.ac_eps, config.ac_clip)
-        self.critic_tx = _adam(config.critic_lr, config.ac_eps, config.ac_clip)
-        self.act = jax.jit(self._act, static_argnames=("explore",))
-        self.train_step = jax.jit(self._train_step, donate_argnums=(0,))
-        # S seeds of this config at once: every argument gains a leading seed axis (`MultiSeedTrainer`).
-        self.act_seeds = jax.jit(jax.vmap(functools.partial(self._act, explore=True)))
-        self.train_step_seeds = jax.jit(self._train_step_seeds, donate_argnums=(0,))
+        wm_graph, actor_graph, critic_graph = (nnx.graphdef(module) for module in graphs)
+        return dict(
+            _wm_graph=wm_graph, _actor_graph=actor_graph, _critic_graph=critic_graph,
+            _initial_values=jax.jit(lambda seed: tuple(_pure(module) for module in self._modules(seed))),
+            wm_tx=_adam(config.model_lr, config.model_eps, config.model_clip),
+            actor_tx=_adam(config.actor_lr, config.ac_eps, config.ac_clip),
+            critic_tx=_adam(config.critic_lr, config.ac_eps, config.ac_clip),
+            act=jax.jit(self._act, static_argnames=("explore",)),
+            train_step=jax.jit(self._train_step, donate_argnums=(0,)),
+            # S seeds of this config at once: every argument gains a leading seed axis (`MultiSeedTrainer`).
+            act_seeds=jax.jit(jax.vmap(functools.partial(self._act, explore=True))),
+            train_step_seeds=jax.jit(self._train_step_seeds, donate_argnums=(0,)))
 
     def _modules(self, seed: int | jax.Array) -> tuple[WorldModel, Actor, Critic]:
         c, rngs = self.config, nnx.Rngs(jax.random.key(seed))
