@@ -309,6 +309,20 @@ def test_agents_that_differ_only_in_loop_fields_share_compiled_programs(monkeypa
     assert any_leaf_differs(first.init_state(), fresh.init_state())
 
 
+def test_an_agent_built_with_xla_optimisations_switched_gets_its_own_programs():
+    """Jit's cache ignores `jax_disable_most_optimizations`: without it in the key an `optimized` test could run
+    programs an unoptimised test compiled for the same config."""
+    unoptimised = bool(jax.config.read("jax_disable_most_optimizations"))
+    first = DreamerAgent(tiny_config(), OBS_DIM, 2, discrete=False)
+    try:
+        jax.config.update("jax_disable_most_optimizations", not unoptimised)
+        other = DreamerAgent(tiny_config(), OBS_DIM, 2, discrete=False)
+    finally:
+        jax.config.update("jax_disable_most_optimizations", unoptimised)
+    assert other.train_step is not first.train_step
+    assert DreamerAgent(tiny_config(), OBS_DIM, 2, discrete=False).train_step is first.train_step
+
+
 def test_the_agent_reads_no_loop_only_field():
     """A program shared across `LOOP_ONLY_FIELDS` is only right while the agent's code never reads them."""
     reads = set()

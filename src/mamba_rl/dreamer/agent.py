@@ -114,9 +114,11 @@ _PROGRAMS_KEPT = 8
 
 
 def program_key(config: Config, obs_dim: int, action_dim: int, discrete: bool, image_shape) -> str:
-    """What selects an agent's compiled programs: its config less `LOOP_ONLY_FIELDS`, and its shapes."""
+    """What selects an agent's compiled programs: its config less `LOOP_ONLY_FIELDS`, its shapes, and whether XLA
+    optimises (`jax_disable_most_optimizations` is read at compile time only, not part of jit's own cache key)."""
     fields = {name: value for name, value in config.to_dict().items() if name not in LOOP_ONLY_FIELDS}
-    return json.dumps([fields, obs_dim, action_dim, discrete, image_shape], sort_keys=True, default=str)
+    unoptimised = bool(jax.config.read("jax_disable_most_optimizations"))
+    return json.dumps([fields, obs_dim, action_dim, discrete, image_shape, unoptimised], sort_keys=True, default=str)
 
 
 class DreamerAgent:
