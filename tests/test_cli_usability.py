@@ -257,11 +257,14 @@ def _user_module(tmp_path: Path, monkeypatch, name: str, source: str) -> None:
     monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(tmp_path))])
 
 
-def test_module_id_imports_from_the_current_directory(tmp_path, monkeypatch):
-    from mamba_rl.envs.registry import make_vector
+def test_module_id_imports_from_the_current_directory_once_trusted(tmp_path, monkeypatch):
+    from mamba_rl.envs import registry
 
     _user_module(tmp_path, monkeypatch, "cwd_env_ok", _USER_ENV_SOURCE.format(env_name="CwdEnvOk-v0"))
-    env = make_vector("cwd_env_ok:CwdEnvOk-v0", 2, 0, sub_episode_length=5, num_sub_episodes=2)
+    with pytest.raises(registry.UntrustedEnvModuleError, match="not named on the command line"):
+        registry.make_vector("cwd_env_ok:CwdEnvOk-v0", 2, 0, sub_episode_length=5, num_sub_episodes=2)
+    monkeypatch.setattr(registry, "_TRUSTED_MODULES", {"cwd_env_ok"})  # what `--env cwd_env_ok:...` does
+    env = registry.make_vector("cwd_env_ok:CwdEnvOk-v0", 2, 0, sub_episode_length=5, num_sub_episodes=2)
     assert env.num_envs == 2 and env.meta_episode_length == 10
     env.close()
 

@@ -92,7 +92,11 @@ def test_resume_of_nothing_exits_2_and_a_run_in_use_names_the_flag(tmp_path, cap
     assert main(["train", "--logdir", str(tmp_path / "none"), "--resume"]) == 2
     assert capsys.readouterr().err.strip() == (f"error: --resume: {tmp_path / 'none'} holds no run to resume (no "
                                                "config.json); leave out --resume to start a new run there")
+    from mamba_rl.checkpoint import Checkpointer
+
     run_dir = saved_run(tmp_path / "run")
+    with Checkpointer(run_dir / "checkpoints") as checkpointer:  # a run past its first checkpoint
+        checkpointer.save("latest", 6000, {"x": np.zeros(1)}, {"env_steps": 6000})
     assert main(ORIGINAL + ["--logdir", str(run_dir)]) == 2
     assert capsys.readouterr().err.strip() == (f"error: {run_dir} already holds a run: add --resume to continue it "
                                                "(the same command line is accepted) or choose another --logdir")

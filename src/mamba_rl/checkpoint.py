@@ -22,7 +22,9 @@ raw key data and rebuilt on restore.
 
 from __future__ import annotations
 
+import errno
 import json
+import shutil
 from pathlib import Path
 from typing import Any, Literal
 
@@ -139,7 +141,12 @@ class Checkpointer:
         )
 
     def _corrupt_error(self, name: str, path: Path, error: BaseException) -> CheckpointError:
-        alternative = "`--checkpoint latest`" if name == "best" else "`--checkpoint best`"
+        if self.writer:  # training: `train` has no --checkpoint; eval still reads the other checkpoint
+            alternative = (f"moving {path} away (a resume then starts from scratch if no other `latest` save is "
+                           f"left), or `mamba-rl eval {self.directory.parent} --checkpoint "
+                           f"{'latest' if name == 'best' else 'best'}` to score the other checkpoint")
+        else:
+            alternative = "`--checkpoint latest`" if name == "best" else "`--checkpoint best`"
         detail = str(error)
         if len(detail) > _MAX_DETAIL_CHARS:  # TensorStore errors embed kilobytes of JSON specs
             detail = detail[:_MAX_DETAIL_CHARS] + " ..."
@@ -168,16 +175,37 @@ class Checkpointer:
         record = json.loads(json.dumps({"step": int(step), "metadata": metadata}, default=_json_default))
         storable_state = jax.tree.map(_to_storable, state)
 
+        self._check_free_space(name, storable_state, extras)
         newest = self._newest_save_number(name)
         save_number = 0 if newest is None else newest + 1
         manager = self._manager(name)
         items = dict(state=ocp.args.StandardSave(storable_state), metadata=ocp.args.JsonSave(record))
         if extras is not None:
             items["extras"] = ocp.args.StandardSave(jax.tree.map(_to_storable, extras))
-        saved = manager.save(save_number, args=ocp.args.Composite(**items), force=True)
-        manager.wait_until_finished()
+        try:
+            saved = manager.save(save_number, args=ocp.args.Composite(**items), force=True)
+            manager.wait_until_finished()
+        except Exception as error:
+            self._drop_manager(name)
+            if _is_disk_full(error):  # Orbax / TensorStore say RESOURCE_EXHAUSTED, not OSError: the CLI's line
+                raise OSError(errno.ENOSPC, "no space left on device (the previous checkpoint is kept)",
+                              str(self._name_directory(name))) from None
+            raise
         if not saved:
             raise CheckpointError(f"Orbax declined to save checkpoint {name!r} in {self._name_directory(name)}")
+
+    def _check_free_space(self, name: str, state: Any, extras: Any) -> None:
+        """Refuse a save that cannot fit before Orbax starts it: a save that runs out of space half-way fails inside
+        TensorStore's threads, which print pages of tracebacks. The margin covers the manifest and file system
+        blocks (the previous checkpoint is only deleted after the new one is complete, so both must fit)."""
+        size = sum(int(np.asarray(leaf).nbytes) for leaf in jax.tree.leaves((state, extras)))
+        needed = int(size * 1.1) + 2**20
+        existing = next(p for p in (self.directory, *self.directory.parents) if p.exists())
+        free = shutil.disk_usage(existing).free
+        if free < needed:
+            raise OSError(errno.ENOSPC, f"no space left on device: checkpoint {name!r} needs ~{needed / 2**20:.1f} "
+                          f"MiB, {free / 2**20:.1f} MiB free (the previous checkpoint is kept)",
+                          str(self._name_directory(name)))
 
     def restore(self, name: CheckpointName, template: Any) -> tuple[Any, dict[str, Any]]:
         """Restores checkpoint `name` onto the structure (and array types / shardings) of `template`.
@@ -249,3 +277,15 @@ class Checkpointer:
 
     def __exit__(self, *exc_info: object) -> None:
         self.close()
+
+
+def _is_disk_full(error: BaseException) -> bool:
+    """Whether a save failed for want of disk space (the error, or one it was raised from)."""
+    while error is not None:
+        if isinstance(error, OSError) and error.errno in (errno.ENOSPC, errno.EDQUOT):
+            return True
+        text = str(error)
+        if "RESOURCE_EXHAUSTED" in text or "No space left" in text:
+            return True
+        error = error.__cause__ or error.__context__
+    return False

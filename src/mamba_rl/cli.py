@@ -483,7 +483,30 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_parser(sub).set_defaults(func=_sweep)
     sweep_eval.add_parser(sub).set_defaults(func=sweep_eval.run_command)
     report_command.add_parser(sub).set_defaults(func=report_command.run_command)
+    for name in TRUST_FLAG_COMMANDS:
+        parser.commands[name].add_argument(
+            "--trust-env-module", action="store_true",
+            help="let a 'module:Env-v0' id that a saved run, sweep or --config file names import its module (off: "
+                 "only an id given with --env on this command line imports code)")
     return parser
+
+
+TRUST_FLAG_COMMANDS = ("train", "eval", "evaluate-sweep", "report")
+
+
+def _grant_env_module_trust(args: argparse.Namespace) -> None:
+    """The modules this command may import: those of the 'module:Env-v0' ids typed with --env, or every one with
+    --trust-env-module. A run or sweep directory's own files never add to them."""
+    typed = getattr(args, "env", None)
+    typed = [typed] if isinstance(typed, str) else list(typed or [])
+    if not (getattr(args, "trust_env_module", False) or any(":" in env_id for env_id in typed)):
+        return  # nothing to trust: the env stack (and JAX) stays unimported
+    from mamba_rl.envs.registry import trust_env_module, trust_every_env_module
+
+    for env_id in typed:
+        trust_env_module(env_id)
+    if getattr(args, "trust_env_module", False):
+        trust_every_env_module()
 
 
 class _Parser(argparse.ArgumentParser):
@@ -541,6 +564,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
     try:
+        _grant_env_module_trust(args)
         with _sigterm_interrupts():
             return args.func(args)
     except KeyboardInterrupt as interrupt:
@@ -592,7 +616,7 @@ def _interrupted(interrupt: KeyboardInterrupt, args: argparse.Namespace, argv: l
     if args.logdir and all((run_dir / "checkpoints" / "latest").is_dir() for run_dir in run_dirs):
         return f"interrupted before 'latest' was saved (the run keeps its last checkpoint); resume with: {command}"
     if args.logdir and any((run_dir / "config.json").exists() for run_dir in run_dirs):
-        return f"interrupted before the first checkpoint, nothing to resume: delete {logdir} to start it again"
+        return f"interrupted before the first checkpoint, nothing to resume: the same command starts it over: {command}"
     return "interrupted before training started; nothing was written"
 
 
@@ -604,7 +628,9 @@ def _user_errors() -> tuple[type[BaseException], ...]:
                                          NotADirectoryError, PermissionError, ValueError, TypeError]
     for module_name, name in (("mamba_rl.checkpoint", "CheckpointError"),
                               ("mamba_rl.envs.registry", "UserEnvironmentError"),
-                              ("mamba_rl.envs.meta", "EnvironmentFault")):
+                              ("mamba_rl.envs.meta", "EnvironmentFault"),
+                              ("mamba_rl.run_lock", "RunDirectoryBusy"),
+                              ("mamba_rl.replay", "ReplayFileError")):
         module = sys.modules.get(module_name)
         if module is not None:
             errors.append(getattr(module, name))

@@ -360,6 +360,8 @@ def _validate_ranges(config: Config) -> None:
 
 def _validate_combinations(config: Config) -> None:
     """Fields that constrain each other, and the mappings."""
+    if config.preset not in PRESETS:  # a saved run's name for its preset: reports print it
+        raise ConfigError(f"preset={config.preset!r} is not a known preset; choose one of: {', '.join(PRESETS)}")
     if not 0 < config.actor_min_std <= config.actor_max_std:
         raise ConfigError("actor_min_std must be > 0 and <= actor_max_std")
     if config.initial_wm_horizon <= 1:

@@ -17,6 +17,8 @@ Both pad short episodes with zeros at the end and add `mask f32[B, length]` (1 v
 
 from __future__ import annotations
 
+import hashlib
+import io
 import re
 import warnings
 import zipfile
@@ -52,6 +54,7 @@ class _StoredEpisode:
     index: int
     length: int
     arrays: Episode  # read-only arrays [length, ...]
+    file: tuple[int, str] | None = None  # (size, digest) of its file on disk
 
 
 def episode_file_name(index: int, length: int) -> str:
@@ -125,9 +128,12 @@ class MetaEpisodeReplay:
         """Stores one episode (and writes its file); returns its index. Evicts the oldest beyond capacity."""
         arrays, length = self._validate(episode, source="episode")
         index = self._next_index
+        file = None
         if self.directory is not None:
-            _write_episode_atomically(self.directory / episode_file_name(index, length), arrays)
-        self._store(_StoredEpisode(index, length, arrays))
+            path = self.directory / episode_file_name(index, length)
+            _write_episode_atomically(path, arrays)
+            file = _file_digest(path.read_bytes())  # just written: read back from the page cache
+        self._store(_StoredEpisode(index, length, arrays, file))
         self._next_index = index + 1
         self._evict_beyond_capacity()
         return index
@@ -203,6 +209,24 @@ class MetaEpisodeReplay:
         self._fields = fields
         return arrays, length
 
+    # ---------------------------------------------------------------- the files, for an exact resume
+
+    def file_manifest(self) -> dict[str, list]:
+        """{file name: [size, digest]} of the stored episodes' files (saved with each checkpoint)."""
+        return {episode_file_name(e.index, e.length): list(e.file) for e in self._episodes if e.file is not None}
+
+    def manifest_differences(self, manifest: dict[str, list], before_index: int | None = None) -> list[str]:
+        """How the loaded files differ from a checkpoint's `file_manifest` (files with an index below
+        `before_index` only: later ones are collected again): 'N missing (NAME, ...)', 'N changed (...)',
+        'N not in the checkpoint (...)'; [] when they are the same."""
+        loaded = {name: value for name, value in self.file_manifest().items()
+                  if before_index is None or int(name.split("-")[0]) < before_index}
+        kinds = (("missing", sorted(set(manifest) - set(loaded))),
+                 ("changed", sorted(n for n in set(manifest) & set(loaded) if list(manifest[n]) != loaded[n])),
+                 ("not in the checkpoint", sorted(set(loaded) - set(manifest))))
+        return [f"{len(names)} {kind} ({', '.join(names[:3])}{', ...' if len(names) > 3 else ''})"
+                for kind, names in kinds if names]
+
     # ---------------------------------------------------------------- loading
 
     @classmethod
@@ -240,7 +264,7 @@ class MetaEpisodeReplay:
             replay._next_index = resume_at
             replay._evicted_files = [path for _, _, path in files[:first_kept]]
         for index, length, path in files[first_kept:]:
-            arrays = _read_episode_file(path)
+            arrays, file = _read_episode_file(path)
             try:
                 arrays, actual_length = replay._validate(arrays, source=f"replay file {path}")
             except ValueError as error:
@@ -250,7 +274,7 @@ class MetaEpisodeReplay:
                     f"replay file {path}: its name says length {length} but it holds {actual_length} steps; "
                     f"move the file out of {directory} and resume again"
                 )
-            replay._store(_StoredEpisode(index, length, arrays))
+            replay._store(_StoredEpisode(index, length, arrays, file))
         return replay
 
     # ---------------------------------------------------------------- sampling
@@ -342,12 +366,18 @@ def _write_episode_atomically(path: Path, arrays: Episode) -> None:
     write_atomically(path, lambda file: save(file, **arrays))  # its temporary file ends in _TEMP_SUFFIX
 
 
-def _read_episode_file(path: Path) -> Episode:
+def _file_digest(data: bytes) -> tuple[int, str]:
+    return len(data), hashlib.blake2b(data, digest_size=8).hexdigest()
+
+
+def _read_episode_file(path: Path) -> tuple[Episode, tuple[int, str]]:
+    """The episode's arrays and its file's (size, digest)."""
     try:
-        with np.load(path, allow_pickle=False) as contents:
-            return {key: contents[key] for key in contents.files}
+        data = path.read_bytes()
+        with np.load(io.BytesIO(data), allow_pickle=False) as contents:
+            return {key: contents[key] for key in contents.files}, _file_digest(data)
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as error:
         raise ReplayFileError(
             f"cannot read replay file {path} ({type(error).__name__}: {error}); it may be truncated or corrupt. "
-            f"Move it out of {path.parent} and resume again, or start a new run"
-        ) from error
+            f"Move it out of {path.parent} and resume again (the resume then cannot be exact), or start a new run"
+        ) from None

@@ -8,11 +8,11 @@ What a run's directory says before the sweep starts it:
     done         eval_final.json holds a final evaluation at >= --steps env steps: skipped
     interrupted  a `latest` checkpoint, no such final evaluation (a stopped run, or one finished at fewer steps):
                  resumed (`resume=True`), its step budget raised to --steps if that is larger
-    new          no run there yet: trained from the start
-    blocked      a run that cannot be continued here: its config differs from the sweep's (apart from `steps`),
-                 or it has no checkpoint (stopped before its first one, or running elsewhere now); left untouched
-So a sweep run twice redoes nothing, and an interrupted sweep continues where its runs stopped. Two sweeps must
-not write to the same OUT at once (nothing locks a run directory).
+    new          no run there yet, or one stopped before its first checkpoint: trained from the start
+    blocked      a run that cannot be continued here: its config differs from the sweep's (apart from `steps`);
+                 left untouched
+So a sweep run twice redoes nothing, and an interrupted sweep continues where its runs stopped. A run directory
+takes one writer at a time (`run_lock`): a run that another process is training is reported as failed, untouched.
 
 The estimate (seconds per run, printed in the plan) is measured on the machine running the command, once per
 (env, preset) that has a run to do: the update of `bench.update_timer(config)` (a full-length batch), timed over
@@ -212,10 +212,8 @@ def read_status(run: PlannedRun) -> None:
         return
     finally:
         checkpointer.close()
-    if latest is None:
-        run.status = "blocked"
-        run.reason = ("holds a run with no checkpoint (stopped before its first one, or running elsewhere now); "
-                      "delete the directory to start it again")
+    if latest is None:  # stopped before its first checkpoint: the trainer starts it over (a live one is locked)
+        run.status, run.env_steps, run.target_steps = "new", 0, requested
         return
     run.status, run.env_steps = "interrupted", int(latest)
     run.target_steps = max(int(saved.get("steps", requested)), requested)
@@ -492,14 +490,26 @@ def train_one(config: Config | int, run_dir: str, resume: bool, progress: bool =
             "task_set_hash": summary.get("task_set_hash")}
 
 
-def prepare_worker() -> None:
+def prepare_worker(env_module_trust: tuple | None = None) -> None:
     """In a pool or Ray worker, before JAX starts: several processes share one GPU, so none may take 75% of its
-    memory up front (JAX's default); an explicit setting is kept."""
+    memory up front (JAX's default); an explicit setting is kept. `env_module_trust` carries over the env modules
+    that the sweep's own command line trusted (a spawned process starts with none)."""
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+    if env_module_trust is not None:
+        from mamba_rl.envs.registry import restore_env_module_trust
+
+        restore_env_module_trust(env_module_trust)
 
 
-def train_in_worker(config: Config | int, run_dir: str, resume: bool) -> dict[str, Any]:
-    prepare_worker()
+def _env_module_trust() -> tuple:
+    from mamba_rl.envs.registry import trusted_env_modules
+
+    return trusted_env_modules()
+
+
+def train_in_worker(config: Config | int, run_dir: str, resume: bool, env_module_trust: tuple | None = None
+                    ) -> dict[str, Any]:
+    prepare_worker(env_module_trust)
     return train_one(config, run_dir, resume)
 
 
@@ -543,7 +553,7 @@ def run_pool(runs: list[PlannedRun], book: StatusBook, workers: int) -> None:
     # spawn: a forked child would inherit this process's JAX runtime and its threads, which fork does not copy
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=min(workers, len(runs)), mp_context=context,
-                             initializer=prepare_worker) as pool:
+                             initializer=prepare_worker, initargs=(_env_module_trust(),)) as pool:
         futures = {pool.submit(train_one, *run.job()): run for run in runs}
         try:
             for future in as_completed(futures):
@@ -567,7 +577,8 @@ def run_ray(runs: list[PlannedRun], book: StatusBook, address: str, cpus: float,
     try:
         # a retried task would find its own half-written run directory: a failure is reported instead
         task = ray.remote(num_cpus=cpus, num_gpus=gpus, max_retries=0)(train_in_worker)
-        pending = {task.remote(*run.job()): run for run in runs}
+        trust = _env_module_trust()
+        pending = {task.remote(*run.job(), trust): run for run in runs}
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:

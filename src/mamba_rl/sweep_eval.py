@@ -134,6 +134,12 @@ def find_runs(directory: Path) -> list[Path]:
     # and the runs of earlier sweeps into the same DIR (each sweep rewrites the plan with its own runs only)
     started = sorted(path.parent for path in directory.glob("*/*/seed_*/config.json"))
     runs = planned + [run for run in started if run not in planned]
+    root = directory.resolve()
+    for run in runs:  # a plan (or a link) from elsewhere must not point the evaluation outside DIR
+        if not run.resolve().is_relative_to(root):
+            raise ValueError(f"{directory}: the run directory {run} resolves to {run.resolve()}, outside the sweep "
+                             f"directory; {PLAN_FILE} or a link in it is damaged or not from `mamba-rl sweep`, so "
+                             f"nothing was evaluated (fix or delete that entry)")
     if not runs:
         raise FileNotFoundError(f"{directory} holds no runs: expected {PLAN_FILE}, <env>/<preset>/seed_<n>/"
                                 f"config.json (a `mamba-rl sweep` directory) or config.json (a run directory)")

@@ -28,6 +28,7 @@ import dataclasses
 import json
 import math
 import os
+import shutil
 import signal
 import sys
 import threading
@@ -45,9 +46,11 @@ from mamba_rl.config import Config, ConfigError
 from mamba_rl.dreamer.world_model import Batch
 from mamba_rl.envs.observations import Observation, from_replay_fields, take, to_replay_fields, vector_part
 from mamba_rl.envs.vector import StepBatch
-from mamba_rl.evaluate import HELD_OUT_SEED, EvalResult, Policy, evaluate_policy
+from mamba_rl.evaluate import (HELD_OUT_SEED, EvalResult, NonFiniteEnvironmentOutput, Policy, evaluate_policy,
+                               non_finite_output)
 from mamba_rl.logger import RunLogger, cut_metrics
 from mamba_rl.replay import MetaEpisodeReplay
+from mamba_rl.run_lock import RunLock
 from mamba_rl.run_setup import build_agent, make_env, read_run_config
 
 
@@ -86,14 +89,11 @@ def last_good_checkpoint(checkpointer: Checkpointer) -> str:
 
 def check_finite_step(step: StepBatch, env_id: str, env_steps: int, checkpointer: Checkpointer) -> None:
     """TrainingDiverged when the environment returned a NaN or infinite reward or observation."""
-    for name, values in (("reward", step.reward), ("observation", vector_part(step.obs))):
-        values = np.asarray(values, np.float64).reshape(len(step.reward), -1)  # [N, ...]
-        bad = ~np.isfinite(values).all(-1)
-        if bad.any():
-            raise TrainingDiverged(
-                f"the environment {env_id} returned a non-finite {name} at env step {env_steps:,} (env "
-                f"{', '.join(map(str, np.flatnonzero(bad)[:4]))}: {values[bad][0][:6].tolist()}); stopping, nothing "
-                f"saved from it. {last_good_checkpoint(checkpointer)}; check the environment's step()")
+    problem = non_finite_output(step)
+    if problem is not None:
+        raise TrainingDiverged(
+            f"the environment {env_id} returned a non-finite {problem} at env step {env_steps:,}; stopping, nothing "
+            f"saved from it. {last_good_checkpoint(checkpointer)}; check the environment's step()")
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -278,10 +278,16 @@ class Trainer:
         terminal, one-line summaries otherwise), "lines" (one-line summaries) or False (quiet)."""
         run_dir = Path(run_dir)
         check_run_dir(run_dir)
-        if (run_dir / "config.json").exists():
-            raise FileExistsError(f"{run_dir} already holds a run: add --resume to continue it (the same "
-                                  f"command line is accepted) or choose another --logdir")
-        return cls(config, run_dir, resuming=False, progress=progress)
+        lock = RunLock(run_dir)
+        try:
+            start_over_if_unstarted(run_dir)
+            if (run_dir / "config.json").exists():
+                raise FileExistsError(f"{run_dir} already holds a run: add --resume to continue it (the same "
+                                      f"command line is accepted) or choose another --logdir")
+            return cls(config, run_dir, resuming=False, progress=progress, lock=lock)
+        except BaseException:
+            lock.release(discard_new_dir=True)
+            raise
 
     @classmethod
     def resume(cls, run_dir: str | Path, steps: int | None = None, progress: bool | str = True) -> Trainer:
@@ -289,14 +295,26 @@ class Trainer:
         step budget (not below the env steps already done)."""
         run_dir = Path(run_dir)
         check_run_dir(run_dir)
-        saved, config = resumed_config(run_dir, steps)
-        if config != saved:
-            (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
-        return cls(config, run_dir, resuming=True, progress=progress)
+        lock = RunLock(run_dir)
+        try:
+            unstarted = start_over_if_unstarted(run_dir)
+            if unstarted is not None:  # nothing to resume from: the saved config from the start
+                config = unstarted if steps is None else dataclasses.replace(unstarted, steps=steps)
+                return cls(config, run_dir, resuming=False, progress=progress, lock=lock)
+            saved, config = resumed_config(run_dir, steps)
+            if config != saved:
+                (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
+            return cls(config, run_dir, resuming=True, progress=progress, lock=lock)
+        except BaseException:
+            lock.release()
+            raise
 
-    def __init__(self, config: Config, run_dir: Path, resuming: bool, progress: bool | str = True):
-        """Built by `Trainer.new` or `Trainer.resume`, which check the run directory first."""
+    def __init__(self, config: Config, run_dir: Path, resuming: bool, progress: bool | str = True,
+                 lock: RunLock | None = None):
+        """Built by `Trainer.new` or `Trainer.resume`, which check the run directory and take its writer lock
+        (held until `close`) first."""
         self.run_dir, self.config, self.progress = run_dir, config, progress
+        self.lock = lock
         self._stop = StopSignals()  # installed while `train` runs
         self.env = make_env(config, config.num_envs, config.seed)
         self.full_length = self.env.meta_episode_length + 1  # H actions, H + 1 observations
@@ -369,6 +387,7 @@ class Trainer:
             later = [self.replay[i] for i, index in enumerate(self.replay.episode_indices)
                      if index >= meta["replay_next_index"]]
             self.env_steps = int(meta["env_steps"]) + sum(len(ep["reward"]) - 1 for ep in later)
+        self._report_inexact_resume(meta, extras)
         self.updates = int(meta["updates"])
         self.best_return = float(meta["best_return"]) if meta.get("best_return") is not None else -math.inf
         self.last_eval = meta.get("last_eval")
@@ -377,6 +396,23 @@ class Trainer:
         # recorded starts it from the seed again).
         if meta.get("env_rng") is not None:
             self.env.set_rng_state(meta["env_rng"])
+
+    def _report_inexact_resume(self, meta: dict, extras: dict | None) -> None:
+        """One line on stderr where the run's files no longer match its `latest` checkpoint (a replay file deleted,
+        changed or added, `extras` or metrics.jsonl gone): the resume goes on from what is there, not exactly."""
+        problems = []
+        if "replay_files" in meta:  # checkpoints from before the manifest was saved are not checked
+            # the files from replay_next_index on were finished after the checkpoint (collected again, or kept)
+            differences = self.replay.manifest_differences(meta["replay_files"], int(meta["replay_next_index"]))
+            problems += [f"replay files {difference}" for difference in differences]
+        if extras is None:
+            problems.append("the checkpoint's extras/ (the policy's key and the envs under way) is missing")
+        metrics = self.run_dir / "metrics.jsonl"
+        if int(meta.get("metrics_bytes") or 0) > (metrics.stat().st_size if metrics.exists() else 0):
+            problems.append("metrics.jsonl is missing or shorter than at the checkpoint (its earlier rows are lost)")
+        if problems:
+            print(f"warning: {self.run_dir} no longer matches its 'latest' checkpoint: {'; '.join(problems)}. The run "
+                  f"resumes from what is there, but not exactly as if it had never stopped", file=sys.stderr)
 
     # ----- pieces -----
     def _next_key(self) -> jax.Array:
@@ -406,7 +442,8 @@ class Trainer:
                 "best_return": None if not math.isfinite(self.best_return) else self.best_return,
                 "last_eval": self.last_eval, "replay_next_index": self.replay.next_index,
                 "env_rng": self.env.rng_state(), "rng": self.rng.bit_generator.state,
-                "metrics_bytes": self.logger.size, "config": self.config.to_dict()}
+                "metrics_bytes": self.logger.size, "config": self.config.to_dict(),
+                "replay_files": self.replay.file_manifest()}
         if self.builder is not None:
             clocks = (self._log_clock, self._eval_clock, self._checkpoint_clock)
             meta["collection"] = {
@@ -438,7 +475,11 @@ class Trainer:
 
     def evaluate(self, episodes: int | None = None, seed: int = HELD_OUT_SEED) -> EvalResult:
         policy = Policy(self.agent, self.state, seed=self.config.seed)
-        return evaluate_policy(policy, episodes or self.config.eval_tasks, seed, on_progress=self._stop.check)
+        try:
+            return evaluate_policy(policy, episodes or self.config.eval_tasks, seed, on_progress=self._stop.check)
+        except NonFiniteEnvironmentOutput as error:  # the environment's fault, reported as training's NaN stop
+            raise TrainingDiverged(f"{error} (the evaluation at env step {self.env_steps:,} of {self.config.env_id})"
+                                   f"; stopping. {last_good_checkpoint(self.checkpointer)}") from None
 
     def _evaluate_and_checkpoint(self) -> dict[str, float]:
         if self._last_summary is not None and self._last_summary[0] == self.env_steps:
@@ -640,9 +681,13 @@ class Trainer:
         return self.rng.uniform(-1.0, 1.0, (n, a)).astype(np.float32)
 
     def close(self) -> None:
-        self.logger.close()
-        self.checkpointer.close()
-        self.env.close()
+        try:
+            self.logger.close()
+            self.checkpointer.close()
+            self.env.close()
+        finally:
+            if self.lock is not None:
+                self.lock.release()
 
 
 def open_trainer(config: Config | int | None, run_dir: str | Path, resume: bool = False,
@@ -665,6 +710,34 @@ def resumed_config(run_dir: Path, steps: int | None) -> tuple[Config, Config]:
     return saved, config
 
 
+RUN_FILES = ("config.json", "metrics.jsonl", "eval_final.json", "replay", "checkpoints", "tb")  # what a run writes
+
+
+def start_over_if_unstarted(run_dir: Path) -> Config | None:
+    """A run that was stopped before its first `latest` checkpoint (killed during the first compile, evaluation or
+    save) has nothing to resume from: its own files are removed (nothing else in the directory), one line says so,
+    and its saved config is returned for a new start. None where the directory holds no such run. The caller holds
+    the directory's writer lock, so no live run is cleared."""
+    if not (run_dir / "config.json").exists():
+        return None
+    checkpointer = Checkpointer(run_dir / "checkpoints", writer=True)  # the caller holds the writer lock
+    try:
+        if checkpointer.latest_step("latest") is not None:
+            return None
+    finally:
+        checkpointer.close()
+    saved = read_run_config(run_dir)  # a damaged config.json is an error here, not a silent start over
+    for name in RUN_FILES:
+        path = run_dir / name
+        if path.is_dir():
+            shutil.rmtree(path)
+        elif path.exists():
+            path.unlink()
+    print(f"{run_dir} holds a run that stopped before its first checkpoint (nothing to resume from): starting it "
+          f"over", file=sys.stderr)
+    return saved
+
+
 def requested_steps(requested: Config | int | None) -> int | None:
     """The step budget a resume asks for: an int, a Config's `steps`, or None (keep the saved budget)."""
     return requested if isinstance(requested, int) or requested is None else requested.steps
@@ -673,8 +746,8 @@ def requested_steps(requested: Config | int | None) -> int | None:
 def check_resumable(run_dir: Path, saved: Config, config: Config) -> None:
     """Before anything is built: the run has a `latest` checkpoint, and a new step budget is not below the env steps
     saved there (the saved budget itself is kept as it is: a finished run resumed writes its final evaluation
-    again, from the one saved)."""
-    checkpointer = Checkpointer(run_dir / "checkpoints")
+    again, from the one saved). The caller holds the run directory's writer lock."""
+    checkpointer = Checkpointer(run_dir / "checkpoints", writer=True)
     try:
         done = checkpointer.latest_step("latest")
     finally:

@@ -272,24 +272,48 @@ class BaselineTrainer:
     @classmethod
     def new(cls, config: Config, run_dir: str | Path, progress: bool | str = True) -> BaselineTrainer:
         """A new run of ``config`` in ``run_dir`` (which must not hold one yet), as ``train.Trainer.new``."""
-        if (Path(run_dir) / "config.json").exists():
-            raise FileExistsError(f"{run_dir} already holds a run; pass --resume to continue it or choose "
-                                  f"another --logdir")
-        return cls(config, Path(run_dir), resuming=False, progress=progress)
+        from mamba_rl.run_lock import RunLock
+
+        from mamba_rl.train import start_over_if_unstarted
+
+        lock = RunLock(run_dir)
+        try:
+            start_over_if_unstarted(Path(run_dir))
+            if (Path(run_dir) / "config.json").exists():
+                raise FileExistsError(f"{run_dir} already holds a run; pass --resume to continue it or choose "
+                                      f"another --logdir")
+            return cls(config, Path(run_dir), resuming=False, progress=progress, lock=lock)
+        except BaseException:
+            lock.release(discard_new_dir=True)
+            raise
 
     @classmethod
     def resume(cls, run_dir: str | Path, steps: int | None = None, progress: bool | str = True) -> BaselineTrainer:
         """Continue the run in ``run_dir`` from its ``latest`` checkpoint with its saved config, as
         ``train.Trainer.resume``; ``steps`` gives it a new budget (not below the env steps done)."""
-        from mamba_rl.train import resumed_config
+        import dataclasses
 
-        return cls(resumed_config(Path(run_dir), steps)[1], Path(run_dir), resuming=True, progress=progress)
+        from mamba_rl.run_lock import RunLock
+        from mamba_rl.train import resumed_config, start_over_if_unstarted
 
-    def __init__(self, config: Config, run_dir: Path, resuming: bool, progress: bool | str = True):
-        """Built by ``BaselineTrainer.new`` or ``BaselineTrainer.resume``."""
+        lock = RunLock(run_dir)
+        try:
+            unstarted = start_over_if_unstarted(Path(run_dir))
+            if unstarted is not None:  # stopped before its first checkpoint: the saved config from the start
+                config = unstarted if steps is None else dataclasses.replace(unstarted, steps=steps)
+                return cls(config, Path(run_dir), resuming=False, progress=progress, lock=lock)
+            return cls(resumed_config(Path(run_dir), steps)[1], Path(run_dir), resuming=True, progress=progress,
+                       lock=lock)
+        except BaseException:
+            lock.release()
+            raise
+
+    def __init__(self, config: Config, run_dir: Path, resuming: bool, progress: bool | str = True, lock=None):
+        """Built by ``BaselineTrainer.new`` or ``BaselineTrainer.resume``, which take the run directory's writer
+        lock (held until ``close``)."""
         from mamba_rl.train import StopSignals
 
-        self.run_dir, self.progress = run_dir, progress
+        self.run_dir, self.progress, self.lock = run_dir, progress, lock
         self._stop = StopSignals()  # installed while `train` runs
         self.config = config
         self.agent = build_baseline(config)  # a bad hyperparameter fails here, before anything is written
@@ -418,11 +442,15 @@ class BaselineTrainer:
         return summary
 
     def close(self) -> None:
-        self.logger.close()
-        self.checkpointer.close()
-        self.evaluator.close()
-        if self.loop is not self.agent:
-            self.loop.close()
+        try:
+            self.logger.close()
+            self.checkpointer.close()
+            self.evaluator.close()
+            if self.loop is not self.agent:
+                self.loop.close()
+        finally:
+            if self.lock is not None:
+                self.lock.release()
 
 
 class _Display:

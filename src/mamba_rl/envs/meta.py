@@ -245,10 +245,8 @@ class MetaEpisode(gymnasium.Wrapper):
             raise EnvironmentFault(type(self.env.unwrapped).__name__, "reset() / step()", ValueError(
                 f"it returned an observation of shape {obs.shape} (or not numbers); its observation space says "
                 f"{expected}"))
-        if np.isnan(obs).any():
-            raise ValueError(
-                f"{type(self.env.unwrapped).__name__} returned an observation with NaN: {obs}; fix the environment"
-            )
+        # NaN / inf pass through: training stops on them naming the env step and the last good checkpoint (exit 3),
+        # an evaluation names the environment (train.check_finite_step, evaluate.check_finite_outputs)
         return augment_observation(
             obs, last_reward, self._t, self.meta_episode_length, self.reward_in_obs, self.time_in_obs, xp=np
         )
@@ -295,8 +293,6 @@ class MetaEpisode(gymnasium.Wrapper):
         except (TypeError, ValueError):
             raise EnvironmentFault(type(self.env.unwrapped).__name__, f"step({action!r})", TypeError(
                 f"its reward {reward!r} is not a number")) from None
-        if np.isnan(reward):
-            raise ValueError(f"{type(self.env.unwrapped).__name__} returned a NaN reward; fix the environment")
         self._t += 1
         self._step_in_sub += 1
         sub_episode_ends = terminated or truncated or self._step_in_sub >= self.sub_episode_length

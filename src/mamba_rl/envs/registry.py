@@ -95,14 +95,73 @@ class UserEnvironmentError(RuntimeError):
     """Importing the module of a 'module:Env-v0' id raised: the message holds the module's own traceback."""
 
 
+class UntrustedEnvModuleError(ValueError):
+    """A 'module:Env-v0' id that came from a file (a saved run, a sweep, a --config file), not from the user."""
+
+
+# Modules that a 'module:Env-v0' id may import: those the user named (`--env` on the command line), or every one
+# after `--trust-env-module`. An id read from a run or sweep directory imports nothing by itself, so that a
+# downloaded directory cannot decide what code runs.
+_TRUSTED_MODULES: set[str] = set()
+_TRUST_EVERY_MODULE = False
+
+
+def env_module_name(env_id: str) -> str | None:
+    """The module a 'module:Env-v0' id imports (None for an id without one); ValueError for a malformed one."""
+    if ":" not in env_id:
+        return None
+    module, _, bare_id = env_id.partition(":")
+    if not module or not bare_id or not all(part.isidentifier() for part in module.split(".")):
+        raise ValueError(f"environment id {env_id!r} is not of the form 'module:Env-v0' (a dotted Python module "
+                         f"name, a colon, a registered Gymnasium id), e.g. 'mymodule:MyEnv-v0'")
+    return module
+
+
+def trust_env_module(env_id: str) -> None:
+    """Allow the module of `env_id` to be imported (the user named it); a plain id is left alone."""
+    module = env_module_name(env_id)
+    if module is not None:
+        _TRUSTED_MODULES.add(module)
+
+
+def trust_every_env_module(on: bool = True) -> None:
+    """`--trust-env-module`: let the env ids that saved runs name import their modules."""
+    global _TRUST_EVERY_MODULE
+    _TRUST_EVERY_MODULE = on
+
+
+def trusted_env_modules() -> tuple[tuple[str, ...], bool]:
+    """What this process trusts, to hand to a worker process (`restore_env_module_trust`)."""
+    return tuple(sorted(_TRUSTED_MODULES)), _TRUST_EVERY_MODULE
+
+
+def restore_env_module_trust(trust: tuple[tuple[str, ...], bool]) -> None:
+    modules, every = trust
+    _TRUSTED_MODULES.update(modules)
+    trust_every_env_module(every)
+
+
+def _check_trusted(env_id: str, module: str) -> None:
+    if _TRUST_EVERY_MODULE or module in _TRUSTED_MODULES or module in sys.modules:  # imported already: runs nothing
+        return
+    raise UntrustedEnvModuleError(
+        f"environment id {env_id!r} would import the Python module {module!r}, and it was not named on the "
+        f"command line: mamba-rl imports a module only when you name it (a saved run or sweep never decides what "
+        f"code runs). If you trust that module, repeat the id with --env {env_id} or add --trust-env-module")
+
+
 def import_env_module(env_id: str) -> str:
     """Import the module of a 'module:Env-v0' id (its import registers the id) and return the bare id 'Env-v0'.
 
-    The current directory goes first on sys.path, as ``python -m`` puts it there, so that a module next to the
-    user's shell works without PYTHONPATH. A module that is not found is a ValueError naming where it was looked
-    for; an error raised inside the module is a ``UserEnvironmentError`` that carries its traceback unchanged.
+    Only a trusted module is imported (`trust_env_module`; one already imported runs no code): an
+    ``UntrustedEnvModuleError`` otherwise. The current directory goes first on sys.path, as ``python -m`` puts it
+    there, so that a module next to the user's shell works without PYTHONPATH. A module that is not found is a
+    ValueError naming where it was looked for; an error raised inside the module (``SystemExit`` included) is a
+    ``UserEnvironmentError`` that carries its traceback unchanged.
     """
-    module, _, bare_id = env_id.partition(":")
+    module = env_module_name(env_id)
+    bare_id = env_id.partition(":")[2]
+    _check_trusted(env_id, module)
     current = os.getcwd()
     if current not in sys.path and "" not in sys.path:
         sys.path.insert(0, current)
@@ -114,7 +173,7 @@ def import_env_module(env_id: str) -> str:
                              f"({current}) or on sys.path; run from the directory that holds {error.name}.py, or "
                              f"install it") from None
         raise UserEnvironmentError(_module_failure(env_id, module, error)) from error
-    except Exception as error:
+    except (Exception, SystemExit) as error:  # SystemExit: a module that calls sys.exit() on import
         raise UserEnvironmentError(_module_failure(env_id, module, error)) from error
     if bare_id not in gymnasium.registry:
         raise ValueError(f"environment id {env_id!r}: module {module!r} was imported but did not register "

@@ -83,9 +83,20 @@ def _inline_html(text: str) -> str:
                    and len(part) > 1 else html.escape(part) for part in parts)
 
 
+_MARKDOWN_ESCAPES = {"&": "&amp;", "<": "&lt;", ">": "&gt;", "[": "\\[", "]": "\\]"}
+
+
+def _inline_markdown(text: str) -> str:
+    """Plain text made inert in Markdown: no raw HTML and no links (names in a report come from run files, which
+    may come from anywhere); `code` spans are kept, their content is literal in Markdown already."""
+    parts = re.split(r"(`[^`]*`)", text)
+    return "".join(part if part.startswith("`") and part.endswith("`") and len(part) > 1
+                   else "".join(_MARKDOWN_ESCAPES.get(char, char) for char in part) for part in parts)
+
+
 def _markdown_cell(cell: Cell | str) -> str:
     cell = cell if isinstance(cell, Cell) else Cell(cell)
-    text = cell.text + "".join(f"<br><sub>{line}</sub>" for line in cell.small)
+    text = _inline_markdown(cell.text) + "".join(f"<br><sub>{_inline_markdown(line)}</sub>" for line in cell.small)
     return text.replace("|", "\\|").replace("\n", " ")
 
 
@@ -94,19 +105,20 @@ def render_markdown(blocks: list[Block], relative_to: Path) -> str:
     lines: list[str] = []
     for block in blocks:
         if isinstance(block, Heading):
-            lines += ["#" * block.level + " " + block.text, ""]
+            lines += ["#" * block.level + " " + _inline_markdown(block.text), ""]
         elif isinstance(block, Paragraph):
-            lines += [block.text, ""]
+            lines += [_inline_markdown(block.text), ""]
         elif isinstance(block, Bullets):
-            lines += [f"- {item}" for item in block.items] + [""]
+            lines += [f"- {_inline_markdown(item)}" for item in block.items] + [""]
         elif isinstance(block, Table):
             lines.append("| " + " | ".join(_markdown_cell(h) for h in block.header) + " |")
             lines.append("|" + "|".join(["---"] + ["--:" if block.numeric else "---"] * (len(block.header) - 1)) + "|")
             lines += ["| " + " | ".join(_markdown_cell(cell) for cell in row) + " |" for row in block.rows]
-            lines += [""] + ([f"*{block.caption}*", ""] if block.caption else [])
+            lines += [""] + ([f"*{_inline_markdown(block.caption)}*", ""] if block.caption else [])
         elif isinstance(block, Image):
             link = Path(os.path.relpath(block.path, relative_to)).as_posix()
-            lines += [f"![{block.alt}]({link})", ""] + ([f"*{block.caption}*", ""] if block.caption else [])
+            caption = [f"*{_inline_markdown(block.caption)}*", ""] if block.caption else []
+            lines += [f"![{_inline_markdown(block.alt)}]({link})", ""] + caption
         else:
             raise TypeError(f"unknown block {block!r}")
     return "\n".join(lines).rstrip() + "\n"

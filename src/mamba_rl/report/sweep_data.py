@@ -149,14 +149,53 @@ def _read_json(path: Path) -> dict[str, Any]:
         raise ValueError(f"{path} is not valid JSON: {error}") from None
 
 
+class SweepEvalDamaged(ValueError):
+    """DIR/sweep_eval.json is not of the shape `evaluate-sweep` writes."""
+
+
+def _inside(root: Path, relative: Any, what: str) -> Path:
+    """root / relative, refused where it resolves outside the sweep directory (a record from elsewhere)."""
+    path = root / str(relative)
+    if not path.resolve().is_relative_to(root.resolve()):
+        raise SweepEvalDamaged(f"{root / SWEEP_EVAL_FILE}: a run's {what} {relative!r} points outside {root}; the "
+                               f"file is damaged or not from `mamba-rl evaluate-sweep`: run `mamba-rl evaluate-sweep "
+                               f"{root} --force` to write it anew")
+    return path
+
+
 def _full_record(root: Path, record: dict[str, Any]) -> dict[str, Any]:
     """The index's run record, completed from RUN/eval_sweep.json where it lacks the checkpoints or the curve."""
+    _inside(root, record.get("run_dir", ""), "run_dir")
     if "checkpoints" in record and "curve" in record:
         return record
-    path = root / record.get("path", Path(record.get("run_dir", "")) / RUN_EVAL_FILE)
+    path = _inside(root, record.get("path", Path(record.get("run_dir", "")) / RUN_EVAL_FILE), "path")
     if not path.is_file():
         return record
     return {**_read_json(path), **{k: v for k, v in record.items() if k not in ("checkpoints", "curve")}}
+
+
+def _check_shape(index: Any, path: Path) -> None:
+    """The fields the report reads, with their types; SweepEvalDamaged naming the first that is wrong."""
+    def fail(what: str) -> None:
+        raise SweepEvalDamaged(f"{path} is not of the shape `mamba-rl evaluate-sweep` writes ({what}); run "
+                               f"`mamba-rl evaluate-sweep {path.parent} --force` to write it anew")
+
+    if not isinstance(index, dict):
+        fail(f"a JSON object expected, got {type(index).__name__}")
+    for name in ("runs", "groups"):
+        if not isinstance(index.get(name, []), list) or not all(isinstance(r, dict) for r in index.get(name, [])):
+            fail(f"'{name}' must be a list of objects")
+    for record in index.get("runs", []):
+        for key, kind in (("env", str), ("preset", str), ("seed", int)):
+            if not isinstance(record.get(key), kind) or isinstance(record.get(key), bool):
+                fail(f"a run record's {key!r} must be {'text' if kind is str else 'an integer'}, got "
+                     f"{record.get(key)!r}")
+        for key in ("checkpoints", "curve"):
+            if not isinstance(record.get(key, {}), dict):
+                fail(f"a run record's {key!r} must be an object")
+    for group in index.get("groups", []):
+        if not isinstance(group.get("env"), str) or not isinstance(group.get("preset"), str):
+            fail("a group record needs 'env' and 'preset' as text")
 
 
 def load_sweep(root: str | Path) -> Sweep:
@@ -166,6 +205,7 @@ def load_sweep(root: str | Path) -> Sweep:
     if not index_path.is_file():
         raise SweepEvalMissing(f"{index_path} not found: run `mamba-rl evaluate-sweep {root}` first")
     index = _read_json(index_path)
+    _check_shape(index, index_path)
     by_key: dict[tuple[str, str], list[Run]] = {}
     env_ids: dict[str, str] = {}
     for record in index.get("runs", []):
