@@ -69,6 +69,23 @@ CASES: list[tuple[str, str]] = [
     ("envs --seed without --show", "mamba-rl envs --seed 3"),
     ("envs --show of an env without a scripted policy", "mamba-rl envs --show NoSuchEnv"),
     ("plot of a directory without metrics", "mamba-rl plot empty"),
+    ("an empty --env", "mamba-rl train --env '' --logdir runs/new"),
+    ("--env that is only a colon", "mamba-rl train --env : --logdir runs/new"),
+    ("--env whose module is not a Python name", "mamba-rl train --env ..x:Y-v0 --logdir runs/new"),
+    ("--set steps beside --steps", "mamba-rl train --steps 8000 --set steps=-3 --logdir runs/new"),
+    ("--set env_id beside --env", "mamba-rl train --env PRN --set env_id= --logdir runs/new"),
+    ("a sub-episode length that is not a whole number",
+     "mamba-rl train --set env_kwargs.sub_episode_length=1.5 --logdir runs/new"),
+    ("an environment argument of the wrong type", "mamba-rl train --set env_kwargs.goal_radius=abc --logdir runs/new"),
+    ("one two-hot bin", "mamba-rl train --set bins=1 --logdir runs/new"),
+    ("a replay smaller than one meta-episode", "mamba-rl train --set replay_capacity=100 --logdir runs/new"),
+    ("--config nested absurdly deep", "mamba-rl train --config deep.json --logdir runs/new"),
+    ("a --logdir name longer than the file system allows", f"mamba-rl train --logdir runs/{'x' * 300}"),
+    ("eval --episodes beyond what can be drawn", "mamba-rl eval runs/done --episodes 1e12"),
+    ("a saved run that names a module env", "mamba-rl eval runs/module"),
+    ("evaluate-sweep of a plan whose run lies outside it", "mamba-rl evaluate-sweep escaping"),
+    ("report of a sweep_eval.json of the wrong shape", "mamba-rl report wrong_shape"),
+    ("bench --repeats 0", "mamba-rl bench --repeats 0"),
 ]
 
 OWN_ENV_MODULE = '''
@@ -109,6 +126,15 @@ def prepare(directory: Path) -> None:
     (done / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
     with Checkpointer(done / "checkpoints") as checkpointer:  # only its step is read before these refusals
         checkpointer.save("latest", 6000, {"x": np.zeros(1)}, {"env_steps": 6000})
+    (directory / "deep.json").write_text('{"deter": ' + "[" * 100_000 + "]" * 100_000 + "}")
+    module_run = directory / "runs" / "module"
+    module_run.mkdir()
+    (module_run / "config.json").write_text(json.dumps({**config.to_dict(), "env_id": "saved_run_env:Saved-v0"}))
+    (directory / "saved_run_env.py").write_text("raise SystemExit('a saved run decided what code runs')\n")
+    (directory / "escaping").mkdir()
+    (directory / "escaping" / "sweep_plan.json").write_text(json.dumps({"runs": [{"run_dir": "../../runs/done"}]}))
+    (directory / "wrong_shape").mkdir()
+    (directory / "wrong_shape" / "sweep_eval.json").write_text("[1, 2]")
     (directory / "runs" / "damaged").mkdir()
     (directory / "runs" / "damaged" / "config.json").write_text('{"steps": 8000,')
 
@@ -163,8 +189,11 @@ def render(outcomes: dict[str, tuple[int, str]]) -> str:
         "in a directory holding `a_file` (a file), `empty/` (an empty directory), `notes.txt`, `bad.json` (broken",
         "JSON), `list.yaml` (a YAML list), `bad_input_env.py` (registers two Gymnasium envs that say neither their",
         "sub-episode length nor their count, the second with a TimeLimit of 50 steps), `runs/done` (a `mamba-tiny`",
-        "PRN run with `deter=32` and a budget of 8,000 steps, checkpointed at 6,000) and `runs/damaged` (a run whose",
-        "`config.json` is cut short). The table is generated from the cases in `tests/test_bad_input.py`",
+        "PRN run with `deter=32` and a budget of 8,000 steps, checkpointed at 6,000), `runs/damaged` (a run whose",
+        "`config.json` is cut short), `runs/module` (a run whose config names `saved_run_env:Saved-v0`, beside a",
+        "`saved_run_env.py` that is never imported), `deep.json` (a config nested 100,000 deep), `escaping/` (a sweep",
+        "plan whose run is `../../runs/done`) and `wrong_shape/` (a `sweep_eval.json` holding a list). The table is",
+        "generated from the cases in `tests/test_bad_input.py`",
         "(`python tests/test_bad_input.py` rewrites it), and the test suite checks that each command still gets",
         "exactly the message shown.",
         "",

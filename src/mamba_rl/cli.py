@@ -21,6 +21,7 @@ from mamba_rl.config import (MAPPING_FIELDS, PRESETS, ConfigError, describe_fiel
                              parse_overrides)
 from mamba_rl.report import command as report_command
 
+MAX_EVAL_EPISODES = 100_000  # ~1 h of PRN evaluation here; the task set is drawn whole, so 1e12 would not fit
 DEFAULT_PICTURES_DIR = "runs/pictures"  # where `envs --show` writes unless told (runs/ is where runs go)
 
 EPILOG_TRAIN = """examples:
@@ -101,7 +102,12 @@ def _overrides(args: argparse.Namespace) -> dict:
     """The config fields the command line gives: --config FILE, then --set on top, then --steps / --seed /
     --wandb."""
     overrides = load_config_file(args.config) if args.config else {}
-    for key, value in parse_overrides(args.set or []).items():
+    set_values = parse_overrides(args.set or [])
+    for key, flag in (("env_id", "env"), ("preset", "preset"), ("steps", "steps"), ("seed", "seed"),
+                      ("wandb", "wandb")):
+        if key in set_values and getattr(args, flag, None) is not None:
+            raise ConfigError(f"--set {key}=... and --{flag} both set {key}; give it once (--{flag} is the usual way)")
+    for key, value in set_values.items():
         if key in MAPPING_FIELDS:  # env_kwargs / baseline: --set on top of the --config file's, key by key
             base = overrides.get(key, {})
             overrides[key] = {**base, **value} if isinstance(base, dict) else base  # not a mapping: make_config says
@@ -117,11 +123,15 @@ def _requested_config(args: argparse.Namespace):
     """The Config a fresh run of these arguments gets: --env and --preset, else the --config file's env_id and
     preset, else PRN and mamba; then the file's fields and the overrides."""
     overrides = _overrides(args)
-    env_id = args.env or overrides.pop("env_id", None) or "PRN"
-    preset = args.preset or overrides.pop("preset", None) or "mamba"
+    env_id = _first_given(args.env, overrides.pop("env_id", None), "PRN")  # --env "" is an error, not PRN
+    preset = _first_given(args.preset, overrides.pop("preset", None), "mamba")
     overrides.pop("env_id", None)
     overrides.pop("preset", None)
     return make_config(preset, env_id, overrides)
+
+
+def _first_given(*values):
+    return next(value for value in values if value is not None)
 
 
 def _resumed_budget(args: argparse.Namespace, overrides: dict, run_dirs: list[Path]) -> int | None:
@@ -178,8 +188,9 @@ def _eval(args: argparse.Namespace) -> int:
 
     if args.out is not None and not args.show:
         raise ValueError("--out applies to --show only")
-    if args.episodes < 1:
-        raise ValueError(f"--episodes must be at least 1 (held-out tasks, one meta-episode each), got {args.episodes}")
+    if not 1 <= args.episodes <= MAX_EVAL_EPISODES:
+        raise ValueError(f"--episodes must be in 1 .. {MAX_EVAL_EPISODES:,} (held-out tasks, one meta-episode each; "
+                         f"the paper's protocol takes 1,000), got {args.episodes:,}")
     suffix = "_sampled" if args.sample_actions else ""  # never over the mode's file, which sweeps and reports read
     out = Path(args.output) if args.output else Path(args.run_dir) / f"eval_{args.checkpoint}{suffix}.json"
     if args.output and not out.parent.is_dir():  # checked before the evaluation, not after it
@@ -455,7 +466,7 @@ def _add_bench_parser(sub) -> None:
                        description="Measure seconds per training update on the PRN config, env steps/s while "
                                    "collecting with 10 envs, and act latency; writes JSON and a PNG.")
     b.add_argument("--output", default="results/throughput", help="output directory (results/throughput)")
-    b.add_argument("--repeats", type=int, default=10, help="timed repeats per measurement (10)")
+    b.add_argument("--repeats", type=_positive, default=10, help="timed repeats per measurement (10)")
     b.add_argument("--set", action="append", metavar="KEY=VALUE", help="config override, repeatable")
     b.add_argument("--preset", default="mamba", help="config preset (default mamba)")
     b.add_argument("--seeds", type=_seed_list, default=None, metavar="S1,S2,...",
@@ -469,7 +480,7 @@ def _add_bench_parser(sub) -> None:
                         "(default: .venv-reference in the checkout, created on first use)")
     b.add_argument("--env", action="append", default=None, metavar="ID",
                    help="with --reference-dir: PRN, Rooms-3 or EscapeRoom, repeatable (default PRN)")
-    b.add_argument("--rounds", type=int, default=5,
+    b.add_argument("--rounds", type=_positive, default=5,
                    help="with --reference-dir: alternations of 2 updates per side (5)")
     b.set_defaults(func=_bench)
 
@@ -534,6 +545,13 @@ def _int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected an integer (e.g. 100000 or 1e5), got {text!r}") from None
 
 
+def _positive(text: str) -> int:
+    number = _int(text)
+    if number < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return number
+
+
 MAX_SEED = 2**32 - 1  # JAX keys take 32 bits of a seed
 
 
@@ -571,6 +589,10 @@ def main(argv: list[str] | None = None) -> int:
         print(_interrupted(interrupt, args, argv), file=sys.stderr)
         return 130
     except Exception as error:
+        if isinstance(error, OSError) and error.errno in _PATH_ERRNOS:
+            print(f"error: {error.filename or 'a path'}: {error.strerror}; choose a shorter or plainer path",
+                  file=sys.stderr)
+            return 2
         if isinstance(error, OSError) and error.errno in _WRITE_ERRNOS:  # a full disk, a read-only directory
             print(f"error: cannot write {error.filename or 'the run'}: {error.strerror}; free space or fix the "
                   f"permissions, then continue with --resume (what was saved so far is kept)", file=sys.stderr)
@@ -582,6 +604,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 _WRITE_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES)
+_PATH_ERRNOS = (errno.ENAMETOOLONG, errno.ELOOP)
 
 
 @contextlib.contextmanager

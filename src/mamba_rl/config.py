@@ -366,6 +366,9 @@ def _validate_combinations(config: Config) -> None:
         raise ConfigError("actor_min_std must be > 0 and <= actor_max_std")
     if config.initial_wm_horizon <= 1:
         raise ConfigError(f"initial_wm_horizon must be > 1, got {config.initial_wm_horizon}")
+    if config.bins < 2:
+        raise ConfigError(f"bins must be >= 2 (a two-hot target spreads over two neighbouring bins; 255 in the "
+                          f"reference), got {config.bins}")
     if config.imag_horizon < 2:
         raise ConfigError(f"imag_horizon counts states including the start, so it must be >= 2 (one imagined "
                           f"transition), got {config.imag_horizon}")
@@ -422,6 +425,9 @@ def load_config_file(path: str | Path) -> dict[str, Any]:
         values = json.loads(path.read_text()) if suffix == ".json" else _load_yaml(path.read_text())
     except ValueError as error:  # json.JSONDecodeError, or a YAML error from _load_yaml
         raise ConfigError(f"--config {path}: not valid {'JSON' if suffix == '.json' else 'YAML'}: {error}") from None
+    except RecursionError:
+        raise ConfigError(f"--config {path}: nested too deeply to be a config (a flat mapping of field: value "
+                          f"expected)") from None
     if not isinstance(values, dict):
         raise ConfigError(f"--config {path}: expected a mapping of config fields (field: value), got "
                           f"{type(values).__name__}")

@@ -25,7 +25,7 @@ def read_run_config(run_dir: str | Path) -> Config:
                                 f"of a `mamba-rl train` run")
     try:
         return config_from_dict(json.loads(path.read_text()))
-    except (ValueError, TypeError) as error:  # not JSON (json.JSONDecodeError), or not a config (ConfigError)
+    except (ValueError, TypeError, RecursionError) as error:  # not JSON, nested absurdly deep, or not a config
         raise ConfigError(f"{path} is damaged or not a mamba-rl config ({error}); restore it, or start the run "
                           f"anew in another --logdir") from None
 

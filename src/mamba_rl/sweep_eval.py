@@ -365,6 +365,17 @@ def parse_checkpoints(text: str) -> list[str]:
     return names
 
 
+MAX_EPISODES = 100_000  # as `mamba-rl eval`: the task set is drawn whole
+
+
+def episode_count(text: str) -> int:
+    count = positive_int(text)
+    if count > MAX_EPISODES:
+        raise argparse.ArgumentTypeError(f"at most {MAX_EPISODES:,} held-out tasks (the paper's protocol takes "
+                                         f"1,000), got {count:,}")
+    return count
+
+
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add `evaluate-sweep` to the command line's subparsers; returns its parser (the caller sets the handler)."""
     p = subparsers.add_parser(
@@ -375,7 +386,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     "returns and the steps to convergence of its eval curve. Writes RUN/eval_sweep.json per run "
                     "and DIR/sweep_eval.json (every run, mean and std over seeds per env and preset).")
     p.add_argument("dir", metavar="DIR", help="a sweep's --out directory, or one run directory")
-    p.add_argument("--episodes", type=positive_int, default=1000, help="held-out tasks per checkpoint (1000)")
+    p.add_argument("--episodes", type=episode_count, default=1000, help="held-out tasks per checkpoint (1000)")
     p.add_argument("--checkpoints", type=parse_checkpoints, default=list(CHECKPOINTS), metavar="best,latest",
                    help="which checkpoints to evaluate (best,latest)")
     p.add_argument("--force", action="store_true", help=f"evaluate again even where RUN/{RUN_FILE} is up to date")

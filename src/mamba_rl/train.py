@@ -321,6 +321,10 @@ class Trainer:
         if not resuming:
             try:
                 check_budget(config, self.env.num_envs, self.env.meta_episode_length, self.env.num_sub_episodes)
+                if config.replay_capacity < self.full_length:  # the replay would hold nothing to sample from
+                    raise ConfigError(f"replay_capacity={config.replay_capacity:,} steps is less than one meta-episode "
+                                      f"of {config.env_id} ({self.full_length:,} steps): no update could sample a "
+                                      f"batch; give at least {self.full_length:,} (the reference keeps 1,000,000)")
             except ConfigError:
                 self.env.close()
                 raise

@@ -145,9 +145,9 @@ def _check_trusted(env_id: str, module: str) -> None:
     if _TRUST_EVERY_MODULE or module in _TRUSTED_MODULES or module in sys.modules:  # imported already: runs nothing
         return
     raise UntrustedEnvModuleError(
-        f"environment id {env_id!r} would import the Python module {module!r}, and it was not named on the "
-        f"command line: mamba-rl imports a module only when you name it (a saved run or sweep never decides what "
-        f"code runs). If you trust that module, repeat the id with --env {env_id} or add --trust-env-module")
+        f"environment id {env_id!r} would import the Python module {module!r}, which was not named on the command "
+        f"line (a saved run, sweep or config file never decides what code runs); if you trust that module, add "
+        f"--trust-env-module (to train: or --env {env_id})")
 
 
 def import_env_module(env_id: str) -> str:
@@ -205,10 +205,26 @@ def make_functional(env_id: str, **kwargs: Any) -> FunctionalEnv | None:
             if unknown:
                 raise ValueError(f"environment {env_id} takes no argument {unknown[0]!r} (given as --set "
                                  f"env_kwargs.{unknown[0]}=...); its arguments: {', '.join(names)}")
+        _check_argument_types(env_id, make, kwargs)
         return make(**kwargs)
     if _gymnasium_id_exists(gym_id):
         return None
     raise ValueError(_known_ids_message(env_id))
+
+
+def _check_argument_types(env_id: str, make: Callable, kwargs: dict[str, Any]) -> None:
+    """A number argument given text (`env_kwargs.goal_radius=abc`) named before the constructor compares it."""
+    defaults = {p.name: p.default for p in inspect.signature(make).parameters.values()
+                if p.default is not inspect.Parameter.empty}
+    for name, value in kwargs.items():
+        default = defaults.get(name)
+        if isinstance(default, (int, float)) and not isinstance(default, bool):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f"environment {env_id}: env_kwargs.{name} must be a number (default {default!r}), "
+                                 f"got {value!r}")
+            if isinstance(default, int) and isinstance(value, float) and not value.is_integer():
+                raise ValueError(f"environment {env_id}: env_kwargs.{name} must be a whole number (default "
+                                 f"{default!r}), got {value!r}")
 
 
 def _creator_accepts(env_id: str, name: str) -> bool:
@@ -237,6 +253,10 @@ def make_vector(
     ``inner_wrapper`` (Gymnasium path only, ValueError for a functional id) wraps each inner env inside its
     ``MetaEpisode``, where it sees every inner reset and step (e.g. to record the agent's positions)."""
     env_id = canonical_id(env_id)
+    for name in _EPISODE_KWARGS:
+        value = env_kwargs.get(name)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            raise ValueError(f"env_kwargs.{name} must be a whole number >= 1 (steps / sub-episodes), got {value!r}")
     functional = make_functional(env_id, **env_kwargs)
     if functional is not None and inner_wrapper is not None:
         raise ValueError(f"{env_id} is a functional env: inner_wrapper applies to Gymnasium envs only")
