@@ -45,7 +45,7 @@ SETTINGS = [
 ]
 LOG_EVERY = 10
 PREFILL_STEPS = 40  # 2 meta-episodes of 20 steps, one per env
-CLOCK_KEYS = {"time", "wall_time", "train/steps_per_second"}
+CLOCK_KEYS = {"time", "wall_time", "cpu_time", "train/steps_per_second"}
 PHASES = ("startup", "resume-load", "collection", "update", "compile", "checkpoint", "replay-write", "evaluation",
           "metrics-write", "final")
 TARGETS = ("collection", "update", "checkpoint", "replay-write", "evaluation")

@@ -10,7 +10,7 @@ TINY = dict(deter=32, hidden=16, stoch=4, classes=4, units=16, encoder_units=32,
             wm_indices=8, batch_size=2, bins=31, head_layers=1, env_kwargs={"sub_episode_length": 10,
             "num_sub_episodes": 2}, num_envs=2, prefill_episodes=2, pretrain_updates=2, train_ratio=0.2, steps=300,
             eval_tasks=4, eval_every=100, checkpoint_every=100, log_every=20, tensorboard=False)
-CLOCK_KEYS = {"time", "wall_time", "train/steps_per_second"}  # wall-clock readings, never equal
+CLOCK_KEYS = {"time", "wall_time", "cpu_time", "train/steps_per_second"}  # wall-clock readings, never equal
 
 
 def metric_rows(run_dir) -> list[dict]:

@@ -200,8 +200,13 @@ def evaluate_policy(policy: Policy, episodes: int = 1000, seed: int = HELD_OUT_S
     results = []
     for round_index, start in enumerate(range(0, episodes, num_envs)):
         chunk = tasks[start:start + num_envs]
-        results.append(run_meta_episodes(env, chunk, policy.act_with_carry, policy.agent.init_carry(num_envs),
-                                         on_step=None if on_progress is None else step_done))
+        try:
+            results.append(run_meta_episodes(env, chunk, policy.act_with_carry, policy.agent.init_carry(num_envs),
+                                             on_step=None if on_progress is None else step_done))
+        except NonFiniteEnvironmentOutput as error:
+            env.close()
+            raise NonFiniteEnvironmentOutput(str(error).replace("the environment", f"the environment "
+                                                                f"{config.env_id}", 1)) from None
         if on_progress is not None:  # a round can end early (terminations): the next starts at its share
             done = (round_index + 1) * env.meta_episode_length
             on_progress(done, total)

@@ -342,6 +342,7 @@ class Trainer:
         self._last_summary: tuple[int, dict] | None = None
         self._session_start = time.time()
         self._wall_time_base = 0.0
+        self._session_cpu_start, self._cpu_time_base = time.process_time(), 0.0
         self._compiled: set = set()  # (function, argument shapes) already compiled by `compile_ahead`
         self.builder: _EpisodeBuilder | None = None  # set by `start_collection`
         self._resumed: tuple[dict, dict | None] | None = None  # (metadata, extras) of the checkpoint resumed from
@@ -396,6 +397,7 @@ class Trainer:
         self.best_return = float(meta["best_return"]) if meta.get("best_return") is not None else -math.inf
         self.last_eval = meta.get("last_eval")
         self._wall_time_base = float(meta.get("wall_time", 0.0))
+        self._cpu_time_base = float(meta.get("cpu_time", 0.0))
         # Continue the training envs' task stream where the checkpoint left it (a run saved before this was
         # recorded starts it from the seed again).
         if meta.get("env_rng") is not None:
@@ -441,8 +443,14 @@ class Trainer:
         """Seconds of training so far, summed over resumed sessions."""
         return self._wall_time_base + time.time() - self._session_start
 
+    def cpu_time(self) -> float:
+        """CPU seconds of this process's threads (XLA's included) so far, summed over resumed sessions: beside the
+        wall-clock, it tells a run that had the cores to itself (~2x wall on 2 cores) from a shared one."""
+        return self._cpu_time_base + time.process_time() - self._session_cpu_start
+
     def _metadata(self) -> dict[str, Any]:
         meta = {"env_steps": self.env_steps, "updates": self.updates, "wall_time": self.wall_time(),
+                "cpu_time": self.cpu_time(),
                 "best_return": None if not math.isfinite(self.best_return) else self.best_return,
                 "last_eval": self.last_eval, "replay_next_index": self.replay.next_index,
                 "env_rng": self.env.rng_state(), "rng": self.rng.bit_generator.state,
@@ -493,7 +501,8 @@ class Trainer:
         self.last_eval = summary["return_mean"]
         # metrics rows take numbers only: the task-set hash (the same at every evaluation) goes to eval_final.json
         self.logger.log(self.env_steps, {**{f"eval/{k}": v for k, v in summary.items() if k != "task_set_hash"},
-                                         "wall_time": self.wall_time(), "train/updates": self.updates})
+                                         "wall_time": self.wall_time(), "cpu_time": self.cpu_time(),
+                                         "train/updates": self.updates})
         if summary["return_mean"] > self.best_return:
             self.best_return = summary["return_mean"]
             self.save("best")
@@ -670,7 +679,7 @@ class Trainer:
         if self.finished_returns:  # the training meta-episodes' returns, as SB3's ep_rew_mean
             logged["train/episode_return"] = float(np.mean(self.finished_returns))
             logged["train/episodes"] = len(self.finished_returns)
-        logged.update({"wall_time": self.wall_time(), "train/updates": self.updates,
+        logged.update({"wall_time": self.wall_time(), "cpu_time": self.cpu_time(), "train/updates": self.updates,
                        "train/replay_episodes": self.replay.num_episodes,
                        "train/steps_per_second": (self.env_steps - self._start_steps) / elapsed,
                        "train/wm_horizon": wm_horizon(self.config, self.env_steps, self.full_length)})
