@@ -20,27 +20,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
+from throughput import cpu_name  # benchmarks/ is on sys.path when this file runs
 
 COMMAND_START = time.time()
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RL2_CURVE = RESULTS / "rl2_learning_prn_s0" / "curve.json"
 THRESHOLDS = (180.0, 200.0)
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def train_seed(config, run_dir: Path) -> None:
@@ -129,13 +119,15 @@ def plot(summary: dict, path: Path) -> None:
         minutes = [row["wall_clock_s"] / 60 for row in curve]
         steps = [row["env_steps"] / 1000 for row in curve]
         returns = [row["return_mean"] for row in curve]
-        by_clock.plot(minutes, returns, "o-", ms=3, label=f"{summary['preset']}, seed {record['seed']}")
+        by_clock.plot(minutes, returns, "o-", ms=3, label=f"{summary.get('label') or summary['preset']}, seed "
+                                                          f"{record['seed']}")
         by_steps.plot(steps, returns, "o-", ms=3)
     rl2 = summary.get("rl2")
     if rl2:
         curve = rl2["curve"]
         by_clock.plot(np.asarray(curve["wall_clock_s"]) / 60, curve["return_mean"], "k--", label="RL2, seed 0")
-        by_steps.plot(np.asarray(curve["env_steps"]) / 1000, curve["return_mean"], "k--")
+        steps = np.asarray(curve["env_steps"], float)
+        by_steps.plot(steps[steps > 0] / 1000, np.asarray(curve["return_mean"])[steps > 0], "k--")  # log axis
         by_steps.set_xscale("log")
     for ax in (by_clock, by_steps):
         ax.axhline(200, color="red", lw=0.8)
@@ -160,6 +152,7 @@ def main() -> None:
     parser.add_argument("--runs", nargs="+", default=None, metavar="RUN_DIR",
                         help="tabulate these finished or running runs instead of training")
     parser.add_argument("--summary", default=None, help="summary JSON to write (default OUT/time_to_return.json)")
+    parser.add_argument("--label", default=None, help="the config's name in the summary and the picture")
     args = parser.parse_args()
 
     from mamba_rl.config import make_config, parse_overrides
@@ -180,6 +173,7 @@ def main() -> None:
             run_dirs.append(run_dir)
     records = [seed_curve(run_dir) for run_dir in run_dirs]
     summary = summarise(records, {k: v for k, v in config.to_dict().items() if k != "seed"}, config.preset)
+    summary["label"] = args.label
     out = Path(args.summary) if args.summary else Path(args.out) / "time_to_return.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(summary, indent=1))

@@ -225,27 +225,20 @@ def writer_cases():
         loser = output if first.returncode == 0 else first_output
         return classify(2 if "one writer" in loser else 1, loser), code, first_line(loser)
 
-    def resume_while_running(d: Path):
-        run = tiny_run(d)
-        holder = hold_lock(run)
-        try:
-            code, output = cli(d, ["train", "--logdir", "run", "--resume"])
-        finally:
-            holder.kill()
-        return classify(code, output), code, first_line(output)
-
-    def reader_beside_writer(d: Path):
-        run = tiny_run(d)
-        holder = hold_lock(run)
-        try:
-            code, output = cli(d, ["eval", "run", "--episodes", "4"])
-        finally:
-            holder.kill()
-        return classify(code, output), code, first_line(output)
+    def beside_a_live_writer(argv: list[str]):
+        def case(d: Path):
+            holder = hold_lock(tiny_run(d))
+            try:
+                code, output = cli(d, argv)
+            finally:
+                holder.kill()
+            return classify(code, output), code, first_line(output)
+        return case
 
     return {"two train processes on one new --logdir": ("clear error", two_trainers),
-            "--resume while the run is going": ("clear error", resume_while_running),
-            "eval beside a live writer": ("ok", reader_beside_writer)}
+            "--resume while the run is going": ("clear error", beside_a_live_writer(["train", "--logdir", "run",
+                                                                                     "--resume"])),
+            "eval beside a live writer": ("ok", beside_a_live_writer(["eval", "run", "--episodes", "4"]))}
 
 
 # ----------------------------------------------------------------------------- faults

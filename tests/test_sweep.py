@@ -167,7 +167,7 @@ def test_plan_reads_each_status_from_the_run_directory(sequential_sweep, tmp_pat
     runs = {r.seed: r for r in plan_sweep(["PRN"], ["mamba"], [0, 1, 2, 3], STEPS, out, overrides)}
     assert runs[0].status == "done" and runs[0].env_steps >= STEPS
     assert runs[1].status == "interrupted" and runs[1].env_steps >= STEPS and runs[1].target_steps == STEPS
-    assert runs[2].status == "blocked" and "no checkpoint" in runs[2].reason
+    assert runs[2].status == "new" and "before its first checkpoint" in runs[2].reason  # trained from the start
     assert runs[3].status == "new" and runs[3].env_steps == 0
     longer = {r.seed: r for r in plan_sweep(["mamba_rl/PRN-v0"], ["mamba"], [0], MORE_STEPS, out, overrides)}
     assert longer[0].status == "interrupted" and longer[0].target_steps == MORE_STEPS  # the alias is the same env

@@ -291,3 +291,25 @@ def test_a_truncated_replay_file_is_one_line_naming_the_file(finished_run, tmp_p
     code, output = cli(tmp_path, "train", "--logdir", "run", "--resume")
     assert code == 2 and victim.name in output and "truncated or corrupt" in output
     assert "Traceback" not in output
+
+
+def test_an_env_module_that_calls_sys_exit_is_a_clear_error_not_a_silent_exit(tmp_path):
+    (tmp_path / "exiting_env.py").write_text("import sys\nsys.exit(7)\n")
+    code, output = cli(tmp_path, "train", "--env", "exiting_env:Exit-v0", "--logdir", "run")
+    sys.modules.pop("exiting_env", None)
+    assert code == 2 and "importing module 'exiting_env'" in output and "SystemExit: 7" in output
+
+
+def test_a_save_that_cannot_fit_keeps_the_previous_checkpoint(tmp_path, monkeypatch):
+    import errno
+    import shutil
+
+    from mamba_rl.checkpoint import Checkpointer
+
+    with Checkpointer(tmp_path / "checkpoints", writer=True) as checkpointer:
+        checkpointer.save("latest", 80, {"x": np.ones(1000)}, {"env_steps": 80})
+        monkeypatch.setattr(shutil, "disk_usage", lambda path: shutil._ntuple_diskusage(10**9, 10**9, 10**5))
+        with pytest.raises(OSError) as refused:
+            checkpointer.save("latest", 160, {"x": np.ones(1000)}, {"env_steps": 160})
+        assert refused.value.errno == errno.ENOSPC and "previous checkpoint is kept" in str(refused.value)
+        assert checkpointer.latest_step("latest") == 80

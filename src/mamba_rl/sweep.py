@@ -92,7 +92,7 @@ class PlannedRun:
     run_dir: Path
     config: Config  # what a new run trains (steps = --steps)
     status: str = "new"  # new | interrupted | done | blocked
-    reason: str = ""  # why a run is blocked
+    reason: str = ""  # why a run is blocked (or, for a new one, restarted)
     env_steps: int = 0  # how far the run in the directory got
     target_steps: int = 0  # the env steps it will have when done
     estimate_s: float | None = None
@@ -214,6 +214,7 @@ def read_status(run: PlannedRun) -> None:
         checkpointer.close()
     if latest is None:  # stopped before its first checkpoint: the trainer starts it over (a live one is locked)
         run.status, run.env_steps, run.target_steps = "new", 0, requested
+        run.reason = "stopped before its first checkpoint: trained from the start"
         return
     run.status, run.env_steps = "interrupted", int(latest)
     run.target_steps = max(int(saved.get("steps", requested)), requested)
