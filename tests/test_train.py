@@ -330,12 +330,18 @@ def test_diverged_update_raises_and_keeps_latest_checkpoint(base_run, tmp_path, 
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def test_resume_without_checkpoint_raises(tmp_path):
+def test_resume_without_checkpoint_starts_the_run_over_with_its_saved_config(tmp_path, capsys):
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     (run_dir / "config.json").write_text(json.dumps(run_config().to_dict()))
-    with pytest.raises(CheckpointError, match="no 'latest' checkpoint"):
-        Trainer.resume(run_dir, progress=False)
+    (run_dir / "metrics.jsonl").write_text('{"step": 40}\n')
+    trainer = Trainer.resume(run_dir, progress=False)
+    try:
+        assert trainer.env_steps == 0 and trainer.config == run_config()
+        assert "stopped before its first checkpoint" in capsys.readouterr().err
+        assert not (run_dir / "metrics.jsonl").exists() or '"step": 40' not in (run_dir / "metrics.jsonl").read_text()
+    finally:
+        trainer.close()
 
 
 def test_resume_of_a_directory_without_a_run_raises(tmp_path):

@@ -91,13 +91,13 @@ class NonFiniteEnvironmentOutput(ValueError):
     """The environment returned a NaN or infinite reward or observation during an evaluation."""
 
 
-def non_finite_output(step) -> str | None:
-    """'reward (env 1: [inf])' / 'observation (env 0: [nan, ...])' where a step holds NaN or inf, else None."""
+def non_finite_output(step) -> tuple[str, str] | None:
+    """('reward', 'env 1: [inf]') / ('observation', 'env 0: [nan, ...]') where a step holds NaN or inf, else None."""
     for name, values in (("reward", step.reward), ("observation", vector_part(step.obs))):
         values = np.asarray(values, np.float64).reshape(len(step.reward), -1)  # [N, ...]
         bad = ~np.isfinite(values).all(-1)
         if bad.any():
-            return f"{name} (env {', '.join(map(str, np.flatnonzero(bad)[:4]))}: {values[bad][0][:6].tolist()})"
+            return name, f"env {', '.join(map(str, np.flatnonzero(bad)[:4]))}: {values[bad][0][:6].tolist()}"
     return None
 
 
@@ -116,8 +116,8 @@ def run_meta_episodes(env: VectorMetaEnv, tasks: list, policy_step: Callable, ca
         step = env.step(actions)
         problem = non_finite_output(step)
         if problem is not None:  # before the policy sees it (it would come back as NaN actions)
-            raise NonFiniteEnvironmentOutput(f"the environment returned a non-finite {problem} during an "
-                                             f"evaluation; check the environment's step()")
+            raise NonFiniteEnvironmentOutput(f"the environment returned a non-finite {problem[0]} during an "
+                                             f"evaluation ({problem[1]}); check the environment's step()")
         tally.add(step)
         obs, is_first = step.obs, step.is_first
         if on_step is not None:

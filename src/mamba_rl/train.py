@@ -92,8 +92,8 @@ def check_finite_step(step: StepBatch, env_id: str, env_steps: int, checkpointer
     problem = non_finite_output(step)
     if problem is not None:
         raise TrainingDiverged(
-            f"the environment {env_id} returned a non-finite {problem} at env step {env_steps:,}; stopping, nothing "
-            f"saved from it. {last_good_checkpoint(checkpointer)}; check the environment's step()")
+            f"the environment {env_id} returned a non-finite {problem[0]} at env step {env_steps:,} ({problem[1]}); "
+            f"stopping, nothing saved from it. {last_good_checkpoint(checkpointer)}; check the environment's step()")
 
 
 class TrainingInterrupted(KeyboardInterrupt):
