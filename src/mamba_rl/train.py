@@ -44,7 +44,7 @@ import numpy as np
 from mamba_rl.checkpoint import Checkpointer, CheckpointError
 from mamba_rl.config import Config, ConfigError
 from mamba_rl.dreamer.world_model import Batch
-from mamba_rl.envs.observations import Observation, from_replay_fields, take, to_replay_fields, vector_part
+from mamba_rl.envs.observations import Observation, from_replay_fields, take, to_replay_fields
 from mamba_rl.envs.vector import StepBatch
 from mamba_rl.evaluate import (HELD_OUT_SEED, EvalResult, NonFiniteEnvironmentOutput, Policy, evaluate_policy,
                                non_finite_output)
