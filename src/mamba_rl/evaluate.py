@@ -90,6 +90,12 @@ def padded_tasks(tasks: list, num_envs: int) -> list:
 class NonFiniteEnvironmentOutput(ValueError):
     """The environment returned a NaN or infinite reward or observation during an evaluation."""
 
+    def __init__(self, problem: tuple[str, str], env_id: str | None = None):
+        self.problem = problem
+        source = "the environment" if env_id is None else f"the environment {env_id}"
+        super().__init__(f"{source} returned a non-finite {problem[0]} during an evaluation ({problem[1]}); check "
+                         f"the environment's step()")
+
 
 def non_finite_output(step) -> tuple[str, str] | None:
     """('reward', 'env 1: [inf]') / ('observation', 'env 0: [nan, ...]') where a step holds NaN or inf, else None."""
@@ -116,8 +122,7 @@ def run_meta_episodes(env: VectorMetaEnv, tasks: list, policy_step: Callable, ca
         step = env.step(actions)
         problem = non_finite_output(step)
         if problem is not None:  # before the policy sees it (it would come back as NaN actions)
-            raise NonFiniteEnvironmentOutput(f"the environment returned a non-finite {problem[0]} during an "
-                                             f"evaluation ({problem[1]}); check the environment's step()")
+            raise NonFiniteEnvironmentOutput(problem)
         tally.add(step)
         obs, is_first = step.obs, step.is_first
         if on_step is not None:
@@ -205,8 +210,7 @@ def evaluate_policy(policy: Policy, episodes: int = 1000, seed: int = HELD_OUT_S
                                              on_step=None if on_progress is None else step_done))
         except NonFiniteEnvironmentOutput as error:
             env.close()
-            raise NonFiniteEnvironmentOutput(str(error).replace("the environment", f"the environment "
-                                                                f"{config.env_id}", 1)) from None
+            raise NonFiniteEnvironmentOutput(error.problem, config.env_id) from None
         if on_progress is not None:  # a round can end early (terminations): the next starts at its share
             done = (round_index + 1) * env.meta_episode_length
             on_progress(done, total)
