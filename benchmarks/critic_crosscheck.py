@@ -23,7 +23,8 @@ import numpy as np
 
 from mamba_rl.dreamer.dists import twohot_bins
 from mamba_rl.dreamer.rssm import features
-from mamba_rl.evaluate import Policy, load_policy
+from mamba_rl.evaluate import Policy
+from mamba_rl.load import load_policy
 from mamba_rl.run_setup import make_env
 
 sys.path.insert(0, str(Path(__file__).parent))

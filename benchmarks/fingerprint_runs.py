@@ -60,6 +60,8 @@ def array_digests(tree, prefix: str = "") -> dict[str, str]:
     elif isinstance(tree, (list, tuple)):
         for i, item in enumerate(tree):
             out.update(array_digests(item, f"{prefix}/{i}"))
+    elif tree is None or not hasattr(tree, "dtype") and not isinstance(tree, (int, float, bool)):
+        out[prefix] = repr(tree)  # an empty optimiser state and the like: no bytes to compare
     else:
         array = np.asarray(tree)
         out[prefix] = hashlib.blake2b(f"{array.dtype}{array.shape}".encode() + array.tobytes(),
@@ -72,7 +74,7 @@ def checkpoint_fingerprint(directory: Path) -> dict:
 
     newest = max((p for p in directory.iterdir() if p.name.isdigit()), key=lambda p: int(p.name))
     handler = ocp.StandardCheckpointer()
-    fingerprint = {"step_dir": newest.name}
+    fingerprint = {}  # the save's number (how often it was saved) is not its content
     for item in ("state", "extras"):
         if (newest / item).is_dir():
             fingerprint[item] = array_digests(handler.restore(newest / item))

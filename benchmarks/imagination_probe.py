@@ -31,7 +31,7 @@ from mamba_rl.config import env_family
 from mamba_rl.dreamer.dists import symexp, twohot_bins, twohot_mean
 from mamba_rl.dreamer.rssm import LatentState, features
 from mamba_rl.envs.families.prn.env import STEP_SCALE, PointRobotNavigation, PointRobotTask
-from mamba_rl.evaluate import load_policy
+from mamba_rl.load import load_policy
 
 from learning_diagnostics import emit  # benchmarks/, beside this file
 

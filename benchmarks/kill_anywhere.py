@@ -91,8 +91,8 @@ def _instrument(board: PhaseBoard, resumed: bool) -> None:
     from mamba_rl.checkpoint import Checkpointer
     from mamba_rl.logger import RunLogger
 
-    # by module name: the package's `train` attribute is the function of that name
-    train, replay = importlib.import_module("mamba_rl.train"), importlib.import_module("mamba_rl.replay")
+    dreamer, loop = importlib.import_module("mamba_rl.runs.dreamer"), importlib.import_module("mamba_rl.runs.loop")
+    replay = importlib.import_module("mamba_rl.replay")
 
     def wrap(owner, name: str, phase: str | None, nested: bool = True, after: Callable | None = None) -> None:
         """`phase` (None: unchanged) while owner.name runs; `nested`: the phase before it again afterwards."""
@@ -120,14 +120,14 @@ def _instrument(board: PhaseBoard, resumed: bool) -> None:
         if resumed:
             print(f"resumed at env step {trainer.env_steps} updates {trainer.updates}", flush=True)
 
-    wrap(train.Trainer, "_resume", "resume-load")
-    wrap(train.Trainer, "start_collection", "startup", after=started)
-    wrap(train.Trainer, "collect", "collection", nested=False, after=counters)
-    wrap(train.Trainer, "_sample_batch", "update", nested=False)
-    wrap(train.Trainer, "record_update", None, after=counters)
-    wrap(train, "compile_ahead", "compile", nested=True)
-    wrap(train.Trainer, "evaluate", "evaluation", nested=True)
-    wrap(train.Trainer, "finish", "final", nested=True)
+    wrap(loop.RunLoop, "_restore", "resume-load")
+    wrap(dreamer.DreamerLearner, "start", "startup", after=started)
+    wrap(dreamer.DreamerLearner, "collect", "collection", nested=False, after=counters)
+    wrap(dreamer.DreamerLearner, "sample_batch", "update", nested=False)
+    wrap(dreamer.DreamerLearner, "record_update", None, after=counters)
+    wrap(dreamer, "compile_ahead", "compile", nested=True)
+    wrap(dreamer.DreamerLearner, "evaluate", "evaluation", nested=True)
+    wrap(loop.RunLoop, "finish", "final", nested=True)
     wrap(Checkpointer, "save", "checkpoint", nested=True)
     wrap(replay, "_write_episode_atomically", "replay-write", nested=True)
     wrap(RunLogger, "log", "metrics-write", nested=True)

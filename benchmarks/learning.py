@@ -25,8 +25,7 @@ from mamba_rl.envs.families.prn.policy import prn_reference_policy, prn_referenc
 from mamba_rl.evaluate import HELD_OUT_SEED, run_meta_episodes
 from mamba_rl.run_setup import make_env
 from mamba_rl.logger import read_metrics
-from mamba_rl.multi_seed import MultiSeedTrainer
-from mamba_rl.train import train
+from mamba_rl.runs.loop import RunLoop, train
 
 
 def scripted_returns(config, episodes: int = 100) -> dict[str, float]:
@@ -117,7 +116,7 @@ def main() -> None:
         if not args.plot_only:
             resume = all((d / "config.json").exists() for d in run_dirs)
             configs = [None] * len(seeds) if resume else [dataclasses.replace(config, seed=s) for s in seeds]
-            trainer = MultiSeedTrainer(configs, run_dirs, resume=resume, progress=not args.no_progress)
+            trainer = RunLoop.open(configs, run_dirs, resume=resume, progress=not args.no_progress)
             try:
                 trainer.train()
             finally:

@@ -21,7 +21,7 @@ import numpy as np
 
 from mamba_rl.dreamer.dists import categorical_kl, symexp, twohot_bins
 from mamba_rl.dreamer.rssm import features
-from mamba_rl.evaluate import load_policy
+from mamba_rl.load import load_policy
 
 
 def two_hot_mean(logits: jax.Array, bins: jax.Array) -> np.ndarray:

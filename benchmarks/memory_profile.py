@@ -19,7 +19,8 @@ from pathlib import Path
 
 from mamba_rl.config import make_config, parse_overrides
 
-train_module = importlib.import_module("mamba_rl.train")
+dreamer_module = importlib.import_module("mamba_rl.runs.dreamer")
+loop_module = importlib.import_module("mamba_rl.runs.loop")
 ROWS: list[dict] = []
 TRAINER = None  # the run being profiled, for its replay's size
 
@@ -31,7 +32,7 @@ def memory_gb() -> tuple[float, float]:
 
 def record(phase: str, updates: int) -> None:
     rss, peak = memory_gb()
-    replay_gb = TRAINER.replay.nbytes / 1e9 if TRAINER is not None else 0.0
+    replay_gb = TRAINER.learner.replay.nbytes / 1e9 if TRAINER is not None else 0.0
     ROWS.append({"phase": phase, "updates": updates, "rss_gb": round(rss, 3), "peak_gb": round(peak, 3),
                  "replay_gb": round(replay_gb, 4)})
     print(f"{phase:<24} updates {updates:>5}  RSS {rss:.2f} GB  peak {peak:.2f} GB  replay {replay_gb:.3f} GB",
@@ -40,9 +41,9 @@ def record(phase: str, updates: int) -> None:
 
 def instrument() -> None:
     """Wrap the trainer's phases so that each records the memory before and after itself."""
-    trainer_class = train_module.Trainer
-    for name in ("evaluate", "save"):
-        method = getattr(trainer_class, name)
+    trainer_class = dreamer_module.DreamerLearner
+    for owner, name in ((trainer_class, "evaluate"), (loop_module.RunLoop, "save")):
+        method = getattr(owner, name)
 
         def wrapped(self, *args, _method=method, _name=name, **kwargs):
             record(f"before {_name}", self.updates)
@@ -50,8 +51,8 @@ def instrument() -> None:
             record(f"after {_name}", self.updates)
             return result
 
-        setattr(trainer_class, name, wrapped)
-    compile_ahead = train_module.compile_ahead
+        setattr(owner, name, wrapped)
+    compile_ahead = dreamer_module.compile_ahead
 
     def compiling(fn, args, compiled, display):
         fresh = len(compiled)
@@ -59,7 +60,7 @@ def instrument() -> None:
         if len(compiled) > fresh:
             record("after compiling update", -1)
 
-    train_module.compile_ahead = compiling
+    dreamer_module.compile_ahead = compiling
     record_update = trainer_class.record_update
 
     def counting(self, metrics):
@@ -83,7 +84,7 @@ def main() -> None:
     overrides = {"steps": args.steps, "eval_every": 5000, "checkpoint_every": 2500, "log_every": 2500,
                  **parse_overrides(args.set)}
     config = make_config(args.preset, args.env, overrides)
-    trainer = TRAINER = train_module.Trainer.new(config, Path(tempfile.mkdtemp()) / "run", progress=False)
+    trainer = TRAINER = loop_module.RunLoop.new(config, Path(tempfile.mkdtemp()) / "run", progress=False)
     record("trainer built", 0)
     try:
         trainer.train()
@@ -93,7 +94,7 @@ def main() -> None:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"env_id": args.env, "preset": args.preset, "steps": args.steps,
-                               "replay_bytes_per_step": train_module.replay_bytes_per_step(trainer.env),
+                               "replay_bytes_per_step": dreamer_module.replay_bytes_per_step(trainer.learner.env),
                                "overrides": overrides,
                                "peak_gb": max(r["peak_gb"] for r in ROWS), "rows": ROWS}, indent=2))
     print(f"peak {max(r['peak_gb'] for r in ROWS):.2f} GB; written to {out}")

@@ -15,7 +15,8 @@ import json
 import time
 from pathlib import Path
 
-from mamba_rl.evaluate import HELD_OUT_SEED, evaluate_policy, load_checkpoint
+from mamba_rl.evaluate import HELD_OUT_SEED, evaluate_policy
+from mamba_rl.load import load_checkpoint
 
 
 def score(run_dir: Path, checkpoint: str, explore: bool, episodes: int, seed: int) -> dict:

@@ -35,13 +35,13 @@ THRESHOLDS = (180.0, 200.0)
 
 def train_seed(config, run_dir: Path) -> None:
     """Train (or resume) one seed; the first session records how long the command ran before the trainer started."""
-    from mamba_rl.train import open_trainer
+    from mamba_rl.runs.loop import RunLoop
 
     resume = (run_dir / "config.json").exists()
-    trainer = open_trainer(config if not resume else config.steps, run_dir, resume=resume, progress="lines")
+    trainer = RunLoop.resume(run_dir, config.steps, "lines") if resume else RunLoop.new(config, run_dir, "lines")
     launch = run_dir.parent / "launch.json"
     if not launch.exists():
-        launch.write_text(json.dumps({"offset_s": trainer._session_start - COMMAND_START}))
+        launch.write_text(json.dumps({"offset_s": trainer.runs[0].session_start - COMMAND_START}))
     try:
         trainer.train()
     finally:

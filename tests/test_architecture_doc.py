@@ -23,7 +23,7 @@ def named_attributes(text: str) -> set[tuple[str, str]]:
 def test_every_module_and_folder_the_architecture_page_names_exists():
     text = DOC.read_text()
     paths = named_paths(text)
-    assert {"train.py", "dreamer/world_model.py", "envs/registry.py", "baselines/"} <= paths  # the parser works
+    assert {"runs/loop.py", "dreamer/world_model.py", "envs/registry.py", "baselines/"} <= paths  # the parser works
     # tests/... is relative to the repository; a bare env.py / spec.py / ... is a family folder's (PRN's here)
     missing = sorted(path for path in paths if not (PACKAGE / path).exists() and not (ROOT / path).exists()
                      and not ("/" not in path and (PACKAGE / "envs" / "families" / "prn" / path).exists()))

@@ -10,6 +10,7 @@ from mamba_rl import cli
 from mamba_rl.baselines.run import BaselinePolicy, baseline_config, build_baseline
 from mamba_rl.config import ConfigError, make_config, parse_overrides
 from mamba_rl.logger import read_metrics
+from mamba_rl.runs.agents import agent_of
 
 TINY = ["--set", "baseline.num_tasks=8", "--set", "baseline.num_minibatches=4", "--set", "eval_tasks=10",
         "--set", "eval_every=2400", "--set", "checkpoint_every=2400", "--set", "log_every=1"]
@@ -39,7 +40,7 @@ def test_bad_baseline_settings_are_refused_by_name():
     with pytest.raises(ConfigError, match=r"baseline.learning_rate is not a rl2 hyperparameter; known: .*\blr\b"):
         baseline_config(make_config("rl2", "PRN", {"baseline": {"learning_rate": 1e-3}}))
     with pytest.raises(ConfigError, match="agent=dreamer"):
-        make_config("mamba", "PRN", {"baseline": {"lr": 1e-3}})
+        agent_of("dreamer").check_fields(make_config("mamba", "PRN", {"baseline": {"lr": 1e-3}}))
     with pytest.raises(ConfigError, match="num_minibatches"):
         build_baseline(make_config("rl2", "PRN", {"baseline": {"num_tasks": 10}}))
     with pytest.raises(ConfigError, match="image observations; the model-free baselines' policies read vectors"):

@@ -142,16 +142,16 @@ def test_cli_eval_with_sampled_actions_keeps_the_mode_file(cli_run, capsys):
 
 
 def _capture_resumed_steps(monkeypatch):
-    """Replaces Trainer.train so that a resume only reports the step budget it would train to."""
-    from mamba_rl.train import Trainer
+    """Replaces RunLoop.train so that a resume only reports the step budget it would train to."""
+    from mamba_rl.runs.loop import RunLoop
 
     seen = []
 
     def fake_train(self):
         seen.append((self.config.steps, self.env_steps))
-        return {"episodes": 0, "return_mean": 0.0, "return_std": 0.0}
+        return [{"episodes": 0, "return_mean": 0.0, "return_std": 0.0}]
 
-    monkeypatch.setattr(Trainer, "train", fake_train)
+    monkeypatch.setattr(RunLoop, "train", fake_train)
     return seen
 
 

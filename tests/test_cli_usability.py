@@ -39,11 +39,11 @@ def test_help_does_not_import_jax(argv):
     assert "LOADED []" in result.stdout, result.stdout[-500:]
 
 
-def test_importing_the_package_keeps_train_the_function():
+def test_the_package_names_train_the_function_without_loading_jax():
     result = subprocess.run([sys.executable, "-c", textwrap.dedent("""
         import sys, mamba_rl
         assert "jax" not in sys.modules
-        import mamba_rl.train  # the submodule, as cli.py imports it
+        import mamba_rl.runs.loop  # the loop's module, as cli.py imports it
         from mamba_rl import train, Config
         print(callable(train), type(train).__name__, Config.__name__)
     """)], capture_output=True, text=True, timeout=120)
@@ -204,7 +204,7 @@ def test_a_budget_inside_the_prefill_is_refused_with_the_number_to_use(tmp_path,
 
 
 def test_the_tiny_preset_trains_within_its_default_budget():
-    from mamba_rl.train import planned_updates
+    from mamba_rl.runs.dreamer import planned_updates
 
     config = make_config("mamba-tiny", "PRN")
     assert config.env_kwargs == {"sub_episode_length": 30} and config.steps == 20_000

@@ -4,7 +4,7 @@ import pytest
 
 from mamba_rl.config import make_config
 from mamba_rl.logger import read_metrics
-from mamba_rl.train import train
+from mamba_rl.runs.loop import train
 
 TINY = dict(deter=32, hidden=16, stoch=4, classes=4, units=16, encoder_units=32, encoder_layers=1, imag_starts=8,
             wm_indices=8, batch_size=2, bins=31, head_layers=1, env_kwargs={"sub_episode_length": 10,

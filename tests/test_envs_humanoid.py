@@ -238,8 +238,8 @@ def test_tiny_training_run(tmp_path):
     from test_train_families import TINY
 
     from mamba_rl.config import make_config
-    from mamba_rl.evaluate import load_policy
-    from mamba_rl.train import train
+    from mamba_rl.load import load_policy
+    from mamba_rl.runs.loop import train
 
     env_kwargs = {"sub_episode_length": 8, "num_sub_episodes": 2}
     config = make_config("mamba", "HumanoidDir", {"steps": 64, "env_kwargs": env_kwargs, **TINY})

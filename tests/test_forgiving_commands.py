@@ -37,8 +37,7 @@ def trained(monkeypatch):
         calls.append((config, Path(run_dir), resume))
         return {"episodes": 1, "return_mean": 0.0, "return_std": 0.0}
 
-    monkeypatch.setattr(importlib.import_module("mamba_rl.train"), "train", fake_train)  # the package's `train` is
-    # the function
+    monkeypatch.setattr(importlib.import_module("mamba_rl.runs.loop"), "train", fake_train)
     return calls
 
 
@@ -74,10 +73,10 @@ def test_resume_refuses_a_differing_flag_with_one_line_per_field(tmp_path, train
 
 
 def test_resume_of_seeds_compares_each_run_but_not_its_seed(tmp_path, trained, monkeypatch, capsys):
-    import mamba_rl.multi_seed
+    import mamba_rl.runs.loop
 
     seen = []
-    monkeypatch.setattr(mamba_rl.multi_seed, "train_seeds", lambda config, seeds, logdir, resume, progress:
+    monkeypatch.setattr(mamba_rl.runs.loop, "train_seeds", lambda config, seeds, logdir, resume, progress:
                         seen.append((config, seeds, resume)) or [{"episodes": 1, "return_mean": 0.0,
                                                                    "return_std": 0.0}] * len(seeds))
     for seed in (0, 1):

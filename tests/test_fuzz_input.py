@@ -168,8 +168,8 @@ def run_cli(argv: list[str]) -> tuple[int, str, str, list]:
         return [fake_train(config, logdir, resume) for _ in seeds]
 
     out, err = io.StringIO(), io.StringIO()
-    with mock.patch.object(importlib.import_module("mamba_rl.train"), "train", fake_train), \
-            mock.patch.object(importlib.import_module("mamba_rl.multi_seed"), "train_seeds", fake_train_seeds), \
+    with mock.patch.object(importlib.import_module("mamba_rl.runs.loop"), "train", fake_train), \
+            mock.patch.object(importlib.import_module("mamba_rl.runs.loop"), "train_seeds", fake_train_seeds), \
             contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:
             code = main(argv)

@@ -15,10 +15,11 @@ from mamba_rl.dreamer.nets import ImageDecoder, ImageEncoder, image_stages
 from mamba_rl.envs.meta import MetaEpisode
 from mamba_rl.envs.observations import IMAGE_KEY, VECTOR_KEY
 from mamba_rl.envs.registry import make_vector
-from mamba_rl.evaluate import load_policy
+from mamba_rl.load import load_policy
 from mamba_rl.run_setup import make_env
 from mamba_rl.replay import MetaEpisodeReplay
-from mamba_rl.train import replay_bytes_per_step, replay_memory_note, train
+from mamba_rl.runs.dreamer import replay_bytes_per_step, replay_memory_note
+from mamba_rl.runs.loop import train
 
 SIZE = 16
 

@@ -16,7 +16,8 @@ import pytest
 
 from mamba_rl.checkpoint import Checkpointer
 from mamba_rl.cli import main
-from mamba_rl.train import StopSignals, Trainer, _StopRequested
+from mamba_rl.runs.loop import RunLoop
+from mamba_rl.runs.signals import StopRequested, StopSignals
 
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
@@ -57,7 +58,7 @@ def test_stop_signals_are_noted_then_a_second_quits_except_during_a_save():
         os.kill(os.getpid(), signal.SIGTERM)
         time.sleep(0.01)  # the handler runs at the next bytecode
         assert stop.signum == signal.SIGTERM
-        with pytest.raises(_StopRequested):
+        with pytest.raises(StopRequested):
             stop.check()
         stop.saving = True
         os.kill(os.getpid(), signal.SIGINT)  # ignored: a save always finishes
@@ -100,8 +101,8 @@ def test_sigterm_during_a_checkpoint_save_finishes_it_saves_latest_and_the_print
     monkeypatch.setattr(Checkpointer, "save", real_save)
 
     resumed = []
-    monkeypatch.setattr(Trainer, "train", lambda self: resumed.append((self.env_steps, self.config.steps)) or {
-        "episodes": 1, "return_mean": 0.0, "return_std": 0.0})
+    monkeypatch.setattr(RunLoop, "train", lambda self: resumed.append((self.env_steps, self.config.steps)) or [{
+        "episodes": 1, "return_mean": 0.0, "return_std": 0.0}])
     assert main(shlex.split(err.strip().splitlines()[-1].split("resume with: ")[1])[1:]) == 0
     assert resumed == [(step, 100_000)]
 

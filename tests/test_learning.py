@@ -15,7 +15,7 @@ import pytest
 from mamba_rl.config import make_config
 from mamba_rl.evaluate import HELD_OUT_SEED, run_meta_episodes
 from mamba_rl.run_setup import make_env
-from mamba_rl.train import train
+from mamba_rl.runs.loop import train
 
 SMALL_TASK = {"sub_episode_length": 15, "num_sub_episodes": 2, "goal_radius": 1.0}
 FAST_AGENT = {

@@ -1,4 +1,4 @@
-"""Tests for mamba_rl.multi_seed: seeds trained side by side in one process follow their single-seed runs, each
+"""Tests for seeds trained together (mamba_rl.runs.seeds): seeds trained side by side in one process follow their single-seed runs, each
 is an ordinary run directory, a seed that owes no update keeps its state, and the CLI's --seeds."""
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ import pytest
 
 from mamba_rl.checkpoint import Checkpointer
 from mamba_rl.cli import main
-from mamba_rl.evaluate import load_policy
-from mamba_rl.multi_seed import MultiSeedTrainer, seed_run_dirs
-from mamba_rl.train import Trainer
+from mamba_rl.load import load_policy
+from mamba_rl.runs.directory import seed_run_dirs
+from mamba_rl.runs.loop import RunLoop
 from test_train import run_config
 
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
@@ -27,15 +27,15 @@ SEEDS = [0, 1]
 def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("multi_seed")
     config = run_config()
-    multi = MultiSeedTrainer([dataclasses.replace(config, seed=s) for s in SEEDS],
-                             seed_run_dirs(root / "multi", SEEDS), progress=False)
+    multi = RunLoop.open([dataclasses.replace(config, seed=s) for s in SEEDS], seed_run_dirs(root / "multi", SEEDS),
+                         progress=False)
     try:
         summaries = multi.train()
     finally:
         multi.close()
-    single = Trainer.new(dataclasses.replace(config, seed=1), root / "single_1", progress=False)
+    single = RunLoop.new(dataclasses.replace(config, seed=1), root / "single_1", progress=False)
     try:
-        single_summary = single.train()
+        single_summary = single.train()[0]
     finally:
         single.close()
     return dict(root=root, config=config, multi=multi, summaries=summaries, single=single,
@@ -73,7 +73,7 @@ def test_each_seed_is_an_ordinary_run_directory(runs):
 @pytest.mark.slow
 def test_a_seed_trained_beside_another_follows_its_single_run(runs):
     """Same keys, replay samples and tasks as alone; only batched-matmul rounding may differ."""
-    multi, single = runs["multi"].trainers[1], runs["single"]
+    multi, single = runs["multi"].learner.learners[1], runs["single"].learner
     assert (multi.env_steps, multi.updates) == (single.env_steps, single.updates)
     multi_rows = [r for r in read_jsonl(multi.run_dir / "metrics.jsonl") if "wm/loss" in r]
     single_rows = [r for r in read_jsonl(single.run_dir / "metrics.jsonl") if "wm/loss" in r]
@@ -94,7 +94,7 @@ def test_a_seed_trained_beside_another_follows_its_single_run(runs):
 
 @pytest.mark.slow
 def test_seeds_differ(runs):
-    first, second = runs["multi"].trainers
+    first, second = runs["multi"].learner.learners
     assert not np.allclose(first.replay[0]["action"], second.replay[0]["action"])
     leaves = zip(jax.tree_util.tree_leaves(first.state.world_model), jax.tree_util.tree_leaves(second.state.world_model))
     assert any(not np.allclose(a, b) for a, b in leaves)
@@ -103,16 +103,15 @@ def test_seeds_differ(runs):
 @pytest.mark.slow
 def test_a_seed_that_owes_no_update_keeps_its_state(runs):
     multi, single = runs["multi"], runs["single"]
-    trainers = multi.trainers
-    batches = [t._sample_batch() for t in trainers]
+    batches = [t.sample_batch() for t in multi.learner.learners]
     keys = jnp.stack([jax.random.PRNGKey(7), jax.random.PRNGKey(8)])
     copy = lambda tree: jax.tree_util.tree_map(lambda x: jnp.array(x, copy=True), tree)  # noqa: E731 (donated)
-    before = copy(multi.state)
+    before = copy(multi.learner.state)
     stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *batches)
-    after, metrics = multi.agent.train_step_seeds(copy(multi.state), stacked, keys, jnp.asarray([True, False]))
+    after, metrics = multi.learner.agent.train_step_seeds(copy(multi.learner.state), stacked, keys, jnp.asarray([True, False]))
     for a, b in zip(jax.tree_util.tree_leaves(after), jax.tree_util.tree_leaves(before)):
         np.testing.assert_array_equal(np.asarray(a[1]), np.asarray(b[1]))  # seed 1 sat out: bit for bit
-    alone, alone_metrics = single.agent.train_step(jax.tree_util.tree_map(lambda x: x[0], copy(before)), batches[0],
+    alone, alone_metrics = single.learner.agent.train_step(jax.tree_util.tree_map(lambda x: x[0], copy(before)), batches[0],
                                                    keys[0])
     assert float(metrics["wm/loss"][0]) == pytest.approx(float(alone_metrics["wm/loss"]), rel=1e-5)
     changed = [not np.allclose(a[0], b[0]) for a, b in zip(jax.tree_util.tree_leaves(after.world_model),
@@ -126,15 +125,15 @@ def test_a_seed_that_owes_no_update_keeps_its_state(runs):
 def test_seeds_with_different_configs_are_refused(tmp_path):
     config = run_config()
     with pytest.raises(ValueError, match="batch_size"):
-        MultiSeedTrainer([config, dataclasses.replace(config, seed=1, batch_size=3)],
-                         seed_run_dirs(tmp_path, [0, 1]), progress=False)
+        RunLoop.open([config, dataclasses.replace(config, seed=1, batch_size=3)], seed_run_dirs(tmp_path, [0, 1]),
+                     progress=False)
     with pytest.raises(ValueError, match="each seed once"):
-        MultiSeedTrainer([config, config], [tmp_path / "a", tmp_path / "b"], progress=False)
+        RunLoop.open([config, config], [tmp_path / "a", tmp_path / "b"], progress=False)
 
 
 @pytest.mark.slow
 def test_cli_seeds_trains_each_seed_into_its_own_directory(tmp_path, monkeypatch, capsys):
-    import mamba_rl.multi_seed
+    import mamba_rl.runs.loop
 
     seen = []
 
@@ -142,7 +141,7 @@ def test_cli_seeds_trains_each_seed_into_its_own_directory(tmp_path, monkeypatch
         seen.append((config, seeds, str(logdir), resume))
         return [{"episodes": 4, "return_mean": float(s), "return_std": 0.0} for s in seeds]
 
-    monkeypatch.setattr(mamba_rl.multi_seed, "train_seeds", fake_train_seeds)
+    monkeypatch.setattr(mamba_rl.runs.loop, "train_seeds", fake_train_seeds)
     assert main(["train", "--seeds", "3,5", "--steps", "500", "--logdir", str(tmp_path), "--no-progress"]) == 0
     config, seeds, logdir, resume = seen[0]
     assert seeds == [3, 5] and logdir == str(tmp_path) and not resume and config.steps == 500

@@ -4,10 +4,10 @@ and leaves `best` and `latest` as they were (the run's losses are checked in tes
 import numpy as np
 import pytest
 
-from mamba_rl.baselines.run import BaselineTrainer
 from mamba_rl.checkpoint import Checkpointer
 from mamba_rl.config import make_config
-from mamba_rl.train import Trainer, TrainingDiverged
+from mamba_rl.runs.learner import TrainingDiverged
+from mamba_rl.runs.loop import RunLoop
 
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
@@ -25,8 +25,8 @@ def saved_steps(run_dir) -> tuple:
 @pytest.mark.slow
 @pytest.mark.parametrize("part", ["reward", "observation"])
 def test_a_non_finite_env_output_stops_the_run_and_keeps_its_checkpoints(tmp_path, part):
-    trainer = Trainer.new(make_config("mamba", "PRN", TINY), tmp_path / "run", progress=False)
-    real_step = trainer.env.step
+    trainer = RunLoop.new(make_config("mamba", "PRN", TINY), tmp_path / "run", progress=False)
+    real_step = trainer.learner.env.step
 
     def poisoned(actions):
         step = real_step(actions)
@@ -38,7 +38,7 @@ def test_a_non_finite_env_output_stops_the_run_and_keeps_its_checkpoints(tmp_pat
         obs[1, 0] = np.nan
         return step._replace(obs=obs)
 
-    trainer.env.step = poisoned
+    trainer.learner.env.step = poisoned
     try:
         with pytest.raises(TrainingDiverged, match=rf"non-finite {part} at env step 15\d .*env 1.*env step 100\)"):
             trainer.train()
@@ -51,8 +51,8 @@ def test_a_non_finite_env_output_stops_the_run_and_keeps_its_checkpoints(tmp_pat
 def test_a_baseline_whose_losses_turn_non_finite_stops_without_saving(tmp_path):
     config = make_config("rl2", "PRN", {"steps": 9600, "eval_every": 2400, "checkpoint_every": 2400, "eval_tasks": 4,
                                         "tensorboard": False, "baseline": {"num_tasks": 8, "num_minibatches": 4}})
-    trainer = BaselineTrainer.new(config, tmp_path / "run", progress=False)
-    real = trainer.agent.train_iterations
+    trainer = RunLoop.new(config, tmp_path / "run", progress=False)
+    real = trainer.learner.agent.train_iterations
     calls = []
 
     def diverging(state, num_iterations):
@@ -62,7 +62,7 @@ def test_a_baseline_whose_losses_turn_non_finite_stops_without_saving(tmp_path):
             metrics = {**metrics, "policy_loss": metrics["policy_loss"] * np.nan}
         return state, metrics
 
-    trainer.agent.train_iterations = diverging
+    trainer.learner.agent.train_iterations = diverging
     try:
         with pytest.raises(TrainingDiverged, match=r"non-finite policy_loss in iterations 2\.\.2.*env step 2400\)"):
             trainer.train()

@@ -18,7 +18,9 @@ from mamba_rl.envs.families.prn.env import PointRobotNavigation
 from mamba_rl.envs.vector import FunctionalVectorEnv
 from mamba_rl.logger import RunLogger, cut_metrics, read_metrics
 from mamba_rl.replay import MetaEpisodeReplay
-from mamba_rl.train import Trainer, TrainingInterrupted, train
+from mamba_rl.runs.dreamer import DreamerLearner
+from mamba_rl.runs.loop import RunLoop, train
+from mamba_rl.runs.signals import TrainingInterrupted
 
 # PRN meta-episodes of 20 steps in 2 envs end at multiples of 40 env steps; 50 (the stop) and 70 (a checkpoint) fall
 # inside one. 2 pretraining updates after the prefill (40 steps), then 0.2 * 300 / 2 = 30. Checkpoints take ~1 s
@@ -121,17 +123,17 @@ def uninterrupted(tmp_path_factory):
 def test_stopped_mid_meta_episode_with_an_update_owed_then_resumed_gives_the_same_metrics(
         uninterrupted, tmp_path, monkeypatch):
     run_dir = tmp_path / "run"
-    real_collect = Trainer.collect
+    real_collect = DreamerLearner.collect
 
     def collect_then_ctrl_c(self, actions):
         real_collect(self, actions)
         if self.env_steps == 50:  # 5 steps into the second meta-episodes; update 7 is owed
             os.kill(os.getpid(), signal.SIGINT)
 
-    monkeypatch.setattr(Trainer, "collect", collect_then_ctrl_c)
+    monkeypatch.setattr(DreamerLearner, "collect", collect_then_ctrl_c)
     with pytest.raises(TrainingInterrupted):
         train(config(), run_dir, progress=False)
-    monkeypatch.setattr(Trainer, "collect", real_collect)
+    monkeypatch.setattr(DreamerLearner, "collect", real_collect)
     with Checkpointer(run_dir / "checkpoints") as checkpointer:
         assert checkpointer.latest_step("latest") == 50
         episodes = checkpointer.restore_extras("latest")["episodes"]
@@ -153,26 +155,26 @@ def test_killed_after_a_checkpoint_then_resumed_redoes_the_rows_and_meta_episode
     replay sampled from the saved generator state. Had either been started anew, the replay files (those finished
     at 80 span the checkpoint) or the losses would differ."""
     run_dir = tmp_path / "run"
-    real_collect = Trainer.collect
+    real_collect = DreamerLearner.collect
 
     def collect_then_crash(self, actions):
         if self.env_steps == 110:
             raise RuntimeError("killed")
         real_collect(self, actions)
 
-    monkeypatch.setattr(Trainer, "collect", collect_then_crash)
+    monkeypatch.setattr(DreamerLearner, "collect", collect_then_crash)
     with pytest.raises(RuntimeError, match="killed"):
         train(config(checkpoint_every=70), run_dir, progress=False)
-    monkeypatch.setattr(Trainer, "collect", real_collect)
+    monkeypatch.setattr(DreamerLearner, "collect", real_collect)
     crashed = metric_rows(run_dir)
     assert max(row["step"] for row in crashed) == 100  # rows past the checkpoint, to be logged again
     assert "00000003-21.npz" in replay_files(run_dir)  # finished at 80, after the checkpoint
     with Checkpointer(run_dir / "checkpoints") as checkpointer:
         assert checkpointer.latest_step("latest") == 70
 
-    resumed_trainer = Trainer.resume(run_dir, progress=False)
+    resumed_trainer = RunLoop.resume(run_dir, progress=False)
     try:
-        assert resumed_trainer.env_steps == 70 and resumed_trainer.replay.next_index == 2
+        assert resumed_trainer.env_steps == 70 and resumed_trainer.learner.replay.next_index == 2
         assert sorted(replay_files(run_dir)) == ["00000000-21.npz", "00000001-21.npz"]  # the later ones taken back
         assert max(row["step"] for row in metric_rows(run_dir)) == 60
         resumed_trainer.train()

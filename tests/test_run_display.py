@@ -15,7 +15,8 @@ import pytest
 from mamba_rl import train as train_function
 from mamba_rl.config import ConfigError, make_config
 from mamba_rl.replay import MetaEpisodeReplay
-from mamba_rl.train import LINE_EVERY_S, _Display, check_budget, planned_updates, prefill_steps
+from mamba_rl.runs.display import LINE_EVERY_S, Display
+from mamba_rl.runs.dreamer import check_budget, planned_updates, prefill_steps
 
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
@@ -35,15 +36,15 @@ def fake_trainer(steps: int = 10_000) -> SimpleNamespace:
 
 @pytest.fixture
 def clock(monkeypatch):
-    """The display's clock, moved by hand (the module `mamba_rl.train`: the package's `train` is the function)."""
+    """The display's clock, moved by hand."""
     clock = FakeClock()
-    monkeypatch.setattr(sys.modules["mamba_rl.train"], "time", SimpleNamespace(monotonic=clock, time=time.time))
+    monkeypatch.setattr(sys.modules["mamba_rl.runs.display"], "time", SimpleNamespace(monotonic=clock, time=time.time))
     return clock
 
 
 def test_eta_leaves_the_compile_out_and_starts_after_the_first_update(clock, capsys):
     trainer = fake_trainer(10_000)
-    with _Display(trainer, "lines") as display:
+    with Display(trainer, "lines") as display:
         trainer.env_steps = 1_000  # the fast random prefill: no ETA from it
         clock.now += 1.0
         display.refresh()
@@ -65,7 +66,7 @@ def test_eta_leaves_the_compile_out_and_starts_after_the_first_update(clock, cap
 
 def test_lines_come_every_period_and_after_each_evaluation(clock, capsys):
     trainer = fake_trainer(10_000)
-    with _Display(trainer, "lines") as display:
+    with Display(trainer, "lines") as display:
         capsys.readouterr()
         clock.now += LINE_EVERY_S / 2
         display.refresh()
@@ -86,14 +87,14 @@ def test_lines_come_every_period_and_after_each_evaluation(clock, capsys):
 
 
 def test_progress_true_without_a_terminal_gives_lines_and_false_gives_nothing(capsys):
-    assert _Display(fake_trainer(), True).mode == "lines"  # pytest's captured stdout is not a terminal
-    display = _Display(fake_trainer(), False)
+    assert Display(fake_trainer(), True).mode == "lines"  # pytest's captured stdout is not a terminal
+    display = Display(fake_trainer(), False)
     with display:
         display.compiling(first=True)
         display.refresh(force=True)
     assert display.mode == "off" and capsys.readouterr().out == ""
     with pytest.raises(ValueError, match="'lines'"):
-        _Display(fake_trainer(), "bars")
+        Display(fake_trainer(), "bars")
 
 
 # ----------------------------------------------------------------------------- the budget

@@ -231,7 +231,7 @@ def test_a_failing_run_is_reported_and_the_others_go_on(tmp_path, monkeypatch, c
             raise RuntimeError("a first line\nthe last line of the error")
         return {"return_mean": 1.5}
 
-    monkeypatch.setattr(importlib.import_module("mamba_rl.train"), "train", fake_train)  # the package's `train` is the function
+    monkeypatch.setattr(importlib.import_module("mamba_rl.runs.loop"), "train", fake_train)
     assert main(sweep_args(tmp_path / "out", seeds="3")) == 1
     assert trained == ["seed_0", "seed_1", "seed_2"]
     rows = {r["seed"]: r for r in read(tmp_path / "out" / "sweep_status.json")["runs"]}

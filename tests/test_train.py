@@ -1,4 +1,4 @@
-"""Tests for mamba_rl.train: the horizon schedule, the update count, and a tiny end-to-end Trainer run with its
+"""Tests for training runs: the horizon schedule, the update count, and a tiny end-to-end RunLoop run with its
 run directory, resume, checkpoint round trip, divergence handling and the errors for bad run directories."""
 
 from __future__ import annotations
@@ -15,9 +15,13 @@ import pytest
 
 from mamba_rl.checkpoint import CheckpointError, Checkpointer
 from mamba_rl.config import make_config
-from mamba_rl.evaluate import Policy, load_policy
+from mamba_rl.evaluate import Policy
+from mamba_rl.load import load_policy
 from mamba_rl.run_setup import make_env
-from mamba_rl.train import Trainer, TrainingDiverged, updates_due, wm_horizon
+from mamba_rl.runs.display import Display
+from mamba_rl.runs.dreamer import compile_ahead, updates_due, wm_horizon
+from mamba_rl.runs.learner import TrainingDiverged
+from mamba_rl.runs.loop import RunLoop
 
 # A failed Orbax restore can leave a TensorStore callback that fires after its asyncio loop closed.
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
@@ -93,9 +97,9 @@ def read_jsonl(path: Path) -> list[dict]:
 def base_run(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("train") / "run"
     config = run_config()
-    trainer = Trainer.new(config, run_dir, progress=False)
+    trainer = RunLoop.new(config, run_dir, progress=False)
     try:
-        summary = trainer.train()
+        summary = trainer.train()[0]
     finally:
         trainer.close()
     return dict(run_dir=run_dir, config=config, trainer=trainer, summary=summary,
@@ -105,7 +109,7 @@ def base_run(tmp_path_factory):
 def restore_onto_agent(base_run, name, run_dir=None):
     checkpointer = Checkpointer(Path(run_dir or base_run["run_dir"]) / "checkpoints")
     try:
-        state, meta = checkpointer.restore(name, base_run["trainer"].agent.init_state())
+        state, meta = checkpointer.restore(name, base_run["trainer"].learner.agent.init_state())
     finally:
         checkpointer.close()
     assert meta["env_steps"] > 0 and int(state.updates) == meta["updates"]
@@ -129,7 +133,7 @@ def test_run_counts_steps_and_updates(base_run):
     trainer, config = base_run["trainer"], base_run["config"]
     assert config.steps <= trainer.env_steps < config.steps + config.num_envs
     assert trainer.updates == config.pretrain_updates + updates_due(config, trainer.env_steps, K)
-    assert int(trainer.state.updates) == trainer.updates
+    assert int(trainer.learner.state.updates) == trainer.updates
 
 
 @pytest.mark.slow
@@ -148,11 +152,11 @@ def test_run_writes_replay_files(base_run):
 @pytest.mark.parametrize("terminal", [False, True])
 def test_the_meta_episode_end_is_stored_as_terminal_only_when_asked(tmp_path, terminal):
     config = run_config(meta_episode_end_terminal=terminal, prefill_episodes=100, steps=100_000)
-    trainer = Trainer.new(config, tmp_path / "run", progress=False)
+    trainer = RunLoop.new(config, tmp_path / "run", progress=False)
     try:
-        trainer.start_collection()
-        while trainer.replay.num_episodes < 4:  # random prefill actions: nothing compiles
-            trainer.collect(trainer.policy_actions())
+        trainer.learner.start(Display(None, False), lambda *_: None)
+        while trainer.learner.replay.num_episodes < 4:  # random prefill actions: nothing compiles
+            trainer.learner.collect(trainer.learner.policy_actions())
     finally:
         trainer.close()
     files = sorted((tmp_path / "run" / "replay").glob("*.npz"))
@@ -202,9 +206,9 @@ def test_run_writes_eval_final(base_run):
 def test_checkpoint_round_trip_gives_identical_actions(base_run):
     trainer = base_run["trainer"]
     loaded = load_policy(base_run["run_dir"], "latest", seed=0)
-    for a, b in zip(jax.tree_util.tree_leaves(loaded.state), jax.tree_util.tree_leaves(trainer.state)):
+    for a, b in zip(jax.tree_util.tree_leaves(loaded.state), jax.tree_util.tree_leaves(trainer.learner.state)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    in_memory = Policy(trainer.agent, trainer.state, seed=0)
+    in_memory = Policy(trainer.learner.agent, trainer.learner.state, seed=0)
     rng = np.random.default_rng(0)
     for t in range(4):
         obs = rng.normal(size=(4, 4)).astype(np.float32)
@@ -220,7 +224,7 @@ def test_checkpoint_round_trip_gives_identical_actions(base_run):
 def test_new_run_in_existing_run_dir_raises(base_run):
     before = (base_run["run_dir"] / "config.json").read_text()
     with pytest.raises(FileExistsError, match="already holds a run"):
-        Trainer.new(base_run["config"], base_run["run_dir"], progress=False)
+        RunLoop.new(base_run["config"], base_run["run_dir"], progress=False)
     assert (base_run["run_dir"] / "config.json").read_text() == before
 
 
@@ -230,22 +234,22 @@ def test_resume_continues_steps_replay_and_updates(base_run, tmp_path):
     old = base_run["trainer"]
     old_replay = tree_digest(run_dir / "replay")
     old_metrics = (run_dir / "metrics.jsonl").read_text()
-    trainer = Trainer.resume(run_dir, steps=300, progress=False)
+    trainer = RunLoop.resume(run_dir, steps=300, progress=False)
     # Same config, same networks: reuse the base run's compiled functions instead of compiling them again
     # (the state they run on is the one this trainer restored from disk).
-    trainer.agent.train_step, trainer.agent.act = old.agent.train_step, old.agent.act
+    trainer.learner.agent.train_step, trainer.learner.agent.act = old.learner.agent.train_step, old.learner.agent.act
     try:
         # starts where the saved run stopped, not at 0
         assert trainer.env_steps == old.env_steps
         assert trainer.updates == old.updates
         assert trainer.config.steps == 300
-        assert trainer.replay.num_episodes == len(old_replay)
-        for a, b in zip(jax.tree_util.tree_leaves(trainer.state), jax.tree_util.tree_leaves(old.state)):
+        assert trainer.learner.replay.num_episodes == len(old_replay)
+        for a, b in zip(jax.tree_util.tree_leaves(trainer.learner.state), jax.tree_util.tree_leaves(old.learner.state)):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
         # Restored arrays are committed to the device, which alone would make jit compile everything again;
         # hand the same values over uncommitted (test speed only).
-        trainer.state = jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)), trainer.state)
-        summary = trainer.train()
+        trainer.learner.state = jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)), trainer.learner.state)
+        summary = trainer.train()[0]
     finally:
         trainer.close()
     assert 300 <= trainer.env_steps < 300 + 2
@@ -278,10 +282,10 @@ def test_resume_continues_the_training_task_stream(base_run, tmp_path):
     run_dir = copy_run(base_run, tmp_path)
     _, meta = restore_onto_agent(base_run, "latest", run_dir)
     assert meta["env_rng"] is not None
-    trainer = Trainer.resume(run_dir, progress=False)
+    trainer = RunLoop.resume(run_dir, progress=False)
     try:
-        trainer.env.reset()
-        resumed = np.stack([task.goal for task in trainer.env.current_tasks()])
+        trainer.learner.env.reset()
+        resumed = np.stack([task.goal for task in trainer.learner.env.current_tasks()])
     finally:
         trainer.close()
     config = base_run["config"]
@@ -294,7 +298,7 @@ def test_resume_continues_the_training_task_stream(base_run, tmp_path):
 @pytest.mark.slow
 def test_diverged_update_raises_and_keeps_latest_checkpoint(base_run, tmp_path, monkeypatch):
     run_dir = copy_run(base_run, tmp_path)
-    trainer = Trainer.resume(run_dir, steps=300, progress=False)
+    trainer = RunLoop.resume(run_dir, steps=300, progress=False)
     calls = []
 
     def diverging_train_step(state, batch, key):
@@ -302,9 +306,9 @@ def test_diverged_update_raises_and_keeps_latest_checkpoint(base_run, tmp_path, 
         return state, {"wm/loss": jnp.float32(np.nan), "actor/loss": jnp.float32(0.5),
                        "critic/loss": jnp.float32(np.inf)}
 
-    monkeypatch.setattr(trainer.agent, "train_step", diverging_train_step)
-    monkeypatch.setattr(trainer.agent, "act", base_run["trainer"].agent.act)  # same networks, already compiled
-    trainer.state = jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)), trainer.state)  # uncommitted
+    monkeypatch.setattr(trainer.learner.agent, "train_step", diverging_train_step)
+    monkeypatch.setattr(trainer.learner.agent, "act", base_run["trainer"].learner.agent.act)  # same networks, already compiled
+    trainer.learner.state = jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)), trainer.learner.state)  # uncommitted
     try:
         with pytest.raises(TrainingDiverged) as info:
             trainer.train()
@@ -322,11 +326,11 @@ def test_diverged_update_raises_and_keeps_latest_checkpoint(base_run, tmp_path, 
     assert tree_digest(run_dir / "checkpoints") == base_run["digest"]
     checkpointer = Checkpointer(run_dir / "checkpoints")
     try:
-        state, meta = checkpointer.restore("latest", trainer.agent.init_state())
+        state, meta = checkpointer.restore("latest", trainer.learner.agent.init_state())
     finally:
         checkpointer.close()
     assert meta["env_steps"] == base_run["trainer"].env_steps
-    for a, b in zip(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(base_run["trainer"].state)):
+    for a, b in zip(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(base_run["trainer"].learner.state)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
@@ -335,7 +339,7 @@ def test_resume_without_checkpoint_starts_the_run_over_with_its_saved_config(tmp
     run_dir.mkdir()
     (run_dir / "config.json").write_text(json.dumps(run_config().to_dict()))
     (run_dir / "metrics.jsonl").write_text('{"step": 40}\n')
-    trainer = Trainer.resume(run_dir, progress=False)
+    trainer = RunLoop.resume(run_dir, progress=False)
     try:
         assert trainer.env_steps == 0 and trainer.config == run_config()
         assert "stopped before its first checkpoint" in capsys.readouterr().err
@@ -346,7 +350,7 @@ def test_resume_without_checkpoint_starts_the_run_over_with_its_saved_config(tmp
 
 def test_resume_of_a_directory_without_a_run_raises(tmp_path):
     with pytest.raises(FileNotFoundError, match="config.json"):
-        Trainer.resume(tmp_path / "nothing", progress=False)
+        RunLoop.resume(tmp_path / "nothing", progress=False)
 
 
 def _corrupt(directory: Path) -> int:
@@ -363,7 +367,7 @@ def test_corrupt_checkpoint_on_resume_names_the_path(base_run, tmp_path):
     run_dir = copy_run(base_run, tmp_path)
     assert _corrupt(run_dir / "checkpoints" / "latest") > 0
     with pytest.raises(CheckpointError) as info:
-        Trainer.resume(run_dir, progress=False)
+        RunLoop.resume(run_dir, progress=False)
     assert str(run_dir / "checkpoints" / "latest") in str(info.value)
 
 
@@ -380,7 +384,6 @@ def test_corrupt_checkpoint_on_load_policy_names_the_path(base_run, tmp_path):
 
 
 def test_compile_ahead_compiles_once_and_the_jitted_call_reuses_it():
-    from mamba_rl.train import _Display, compile_ahead
 
     traces = []
 
@@ -389,7 +392,7 @@ def test_compile_ahead_compiles_once_and_the_jitted_call_reuses_it():
         traces.append(1)  # runs only when JAX traces (compiles) the function
         return x * 2 + y
 
-    display, compiled = _Display(None, False), set()
+    display, compiled = Display(None, False), set()
     args = (jnp.ones(3), jnp.zeros(3))
     compile_ahead(update, args, compiled, display)
     compile_ahead(update, args, compiled, display)  # the same shapes: nothing to do

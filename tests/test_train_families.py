@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from mamba_rl.config import make_config
-from mamba_rl.evaluate import load_policy
-from mamba_rl.train import train
+from mamba_rl.load import load_policy
+from mamba_rl.runs.loop import train
 
 TINY = {"deter": 32, "hidden": 16, "stoch": 4, "classes": 4, "units": 16, "encoder_units": 32,
         "encoder_layers": 1, "batch_size": 2, "imag_starts": 8, "wm_indices": 8, "num_envs": 2,

@@ -179,10 +179,10 @@ def test_a_second_writer_is_refused_with_the_holders_pid(tmp_path):
 def test_two_trainers_on_one_new_logdir_and_a_resume_while_running(tmp_path):
     """The second `train` (fresh or --resume) is refused in one line, and the first run's files are untouched."""
     from mamba_rl.config import make_config
-    from mamba_rl.train import Trainer
+    from mamba_rl.runs.loop import RunLoop
 
     config = make_config("mamba-tiny", "PRN", {"steps": 8000})
-    first = Trainer.new(config, tmp_path / "run", progress=False)
+    first = RunLoop.new(config, tmp_path / "run", progress=False)
     try:
         before = (tmp_path / "run" / "config.json").read_text()
         for argv in (["train", "--preset", "mamba-tiny", "--steps", "8000", "--logdir", "run"],
@@ -198,21 +198,21 @@ def test_two_trainers_on_one_new_logdir_and_a_resume_while_running(tmp_path):
 def test_a_run_killed_before_its_first_checkpoint_starts_over_with_the_same_command(tmp_path):
     """config.json and a prefill replay but no `latest`: the same `train` command (or --resume) starts it over."""
     from mamba_rl.config import make_config
-    from mamba_rl.train import Trainer
+    from mamba_rl.runs.loop import RunLoop
 
     run = tmp_path / "run"
     config = make_config("mamba-tiny", "PRN", {"steps": 8000})
-    Trainer.new(config, run, progress=False).close()  # config.json written, nothing trained: as if killed
+    RunLoop.new(config, run, progress=False).close()  # config.json written, nothing trained: as if killed
     (run / "metrics.jsonl").write_text('{"step": 3000}\n')
     (run / "notes.txt").write_text("the user's own file")
-    resumed = Trainer.resume(run, progress=False)
+    resumed = RunLoop.resume(run, progress=False)
     try:
         assert resumed.env_steps == 0 and resumed.config == config
         assert not (run / "metrics.jsonl").exists() or "3000" not in (run / "metrics.jsonl").read_text()
         assert (run / "notes.txt").read_text() == "the user's own file"  # only the run's own files go
     finally:
         resumed.close()
-    Trainer.new(config, run, progress=False).close()  # and a fresh start in the same directory is accepted
+    RunLoop.new(config, run, progress=False).close()  # and a fresh start in the same directory is accepted
 
 
 def test_readers_work_beside_a_live_writer(tmp_path):
@@ -242,7 +242,7 @@ TINY = dict(deter=32, hidden=16, stoch=4, classes=4, units=16, encoder_units=32,
 @pytest.fixture(scope="module")
 def finished_run(tmp_path_factory):
     from mamba_rl.config import make_config
-    from mamba_rl.train import train
+    from mamba_rl.runs.loop import train
 
     run_dir = tmp_path_factory.mktemp("finished") / "run"
     train(make_config("mamba", "PRN", TINY), run_dir, progress=False)
@@ -250,10 +250,10 @@ def finished_run(tmp_path_factory):
 
 
 def resume_warning(run_dir: Path, capsys) -> str:
-    from mamba_rl.train import Trainer
+    from mamba_rl.runs.loop import RunLoop
 
     capsys.readouterr()
-    Trainer.resume(run_dir, progress=False).close()
+    RunLoop.resume(run_dir, progress=False).close()
     return capsys.readouterr().err
 
 

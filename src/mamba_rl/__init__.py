@@ -12,8 +12,6 @@ The names are imported on first use (PEP 562), so that `import mamba_rl` (and `m
 from __future__ import annotations
 
 import importlib
-import sys
-import types
 from typing import Any
 
 __version__ = "0.1.0"
@@ -21,11 +19,11 @@ __version__ = "0.1.0"
 _HOMES = {
     "Config": "mamba_rl.config", "ConfigError": "mamba_rl.config", "make_config": "mamba_rl.config",
     "EvalResult": "mamba_rl.evaluate", "Policy": "mamba_rl.evaluate", "evaluate_policy": "mamba_rl.evaluate",
-    "load_policy": "mamba_rl.evaluate",
-    "Trainer": "mamba_rl.train", "TrainingDiverged": "mamba_rl.train", "train": "mamba_rl.train",
+    "load_policy": "mamba_rl.load",
+    "RunLoop": "mamba_rl.runs.loop", "TrainingDiverged": "mamba_rl.runs.learner", "train": "mamba_rl.runs.loop",
 }
 
-__all__ = ["Config", "ConfigError", "make_config", "train", "Trainer", "TrainingDiverged", "load_policy",
+__all__ = ["Config", "ConfigError", "make_config", "train", "RunLoop", "TrainingDiverged", "load_policy",
            "evaluate_policy", "Policy", "EvalResult"]
 
 
@@ -39,16 +37,3 @@ def __getattr__(name: str) -> Any:
 
 def __dir__() -> list[str]:
     return sorted(list(globals()) + list(_HOMES))
-
-
-class _Package(types.ModuleType):
-    """Keeps the name `train` bound to the function: importing the submodule `mamba_rl.train` would otherwise
-    rebind the package attribute to the module (the submodule stays reachable through sys.modules)."""
-
-    def __setattr__(self, name: str, value: Any) -> None:
-        if name == "train" and isinstance(value, types.ModuleType):
-            return
-        super().__setattr__(name, value)
-
-
-sys.modules[__name__].__class__ = _Package

@@ -20,7 +20,7 @@ import numpy as np
 from mamba_rl.config import make_config
 from mamba_rl.dreamer.world_model import Batch
 from mamba_rl.envs.observations import IMAGE_KEY, VECTOR_KEY
-from mamba_rl.multi_seed import stack_seeds
+from mamba_rl.runs.seeds import stack_seeds
 from mamba_rl.run_setup import build_agent, make_env
 
 
@@ -158,6 +158,28 @@ def measure_collection(config, repeats: int, steps: int = 300) -> dict[str, Any]
     env.close()
     return {"num_envs": env.num_envs, "collect_env_steps_per_s_median": float(np.median(rates)),
             "act_latency_ms_median": 1e3 * float(np.median(latencies))}
+
+
+SWEEP_TIMED_UPDATES = 2  # updates timed after the compilation, for a sweep's plan
+SWEEP_COLLECTION_STEPS = 100
+
+
+def sweep_timing(config) -> dict[str, Any]:
+    """What a MAMBA / Dreamer run of `config` costs here, for the sweep's plan (`sweep.Timing`'s fields): the
+    full-length update's compilation and its fastest of SWEEP_TIMED_UPDATES calls, and one collection step."""
+    one_update, info = update_timer(config)
+    times = []
+    for _ in range(SWEEP_TIMED_UPDATES):
+        start = time.perf_counter()
+        jax.block_until_ready(one_update())
+        times.append(time.perf_counter() - start)
+    collection = measure_collection(config, repeats=1, steps=SWEEP_COLLECTION_STEPS)
+    env = make_env(config, 1, 0)
+    shape = env.num_sub_episodes, env.meta_episode_length
+    env.close()
+    return dict(update_s=min(times), compile_s=info["compile_s"],
+                step_call_s=collection["num_envs"] / collection["collect_env_steps_per_s_median"],
+                sequence_length=info["sequence_length"], num_sub_episodes=shape[0], meta_episode_length=shape[1])
 
 
 def run_throughput(output: Path, repeats: int = 10, overrides: dict | None = None, env_id: str = "PRN",

@@ -20,6 +20,7 @@ from mamba_rl import sweep, sweep_eval
 from mamba_rl.config import (MAPPING_FIELDS, PRESETS, ConfigError, describe_fields, load_config_file, make_config,
                              parse_overrides)
 from mamba_rl.report import command as report_command
+from mamba_rl.runs.agents import agent_of
 
 MAX_EVAL_EPISODES = 100_000  # ~1 h of PRN evaluation here; the task set is drawn whole, so 1e12 would not fit
 DEFAULT_PICTURES_DIR = "runs/pictures"  # where `envs --show` writes unless told (runs/ is where runs go)
@@ -37,8 +38,9 @@ EPILOG_TRAIN = """examples:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from mamba_rl.multi_seed import seed_run_dirs, train_seeds
-    from mamba_rl.train import TrainingDiverged, check_run_dir, train
+    from mamba_rl.runs.directory import check_run_dir, seed_run_dirs
+    from mamba_rl.runs.learner import TrainingDiverged
+    from mamba_rl.runs.loop import train, train_seeds
 
     if args.help_config:
         return _print_help_config(args)
@@ -77,12 +79,11 @@ def _print_help_config(args: argparse.Namespace) -> int:
     print(f"config fields with the values of --env {config.env_id} --preset {config.preset}"
           f"{' and the given --config / --set' if args.config or args.set else ''}:")
     print(describe_fields(config))
-    if config.agent != "dreamer":
-        from mamba_rl.baselines.run import describe_baseline
-
+    own = agent_of(config.agent).describe_hyperparameters(config)
+    if own is not None:
         print(f"\n{config.agent} hyperparameters (set as baseline.NAME=VALUE; of the fields above it reads only "
               f"the run ones: env, seed, steps, evaluation, checkpoints, logging):")
-        print(describe_baseline(config))
+        print(own)
     return 0
 
 
@@ -127,7 +128,9 @@ def _requested_config(args: argparse.Namespace):
     preset = _first_given(args.preset, overrides.pop("preset", None), "mamba")
     overrides.pop("env_id", None)
     overrides.pop("preset", None)
-    return make_config(preset, env_id, overrides)
+    config = make_config(preset, env_id, overrides)
+    agent_of(config.agent).check_fields(config)
+    return config
 
 
 def _first_given(*values):
@@ -182,7 +185,8 @@ def _resumed_budget(args: argparse.Namespace, overrides: dict, run_dirs: list[Pa
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from mamba_rl.evaluate import HELD_OUT_SEED, Policy, evaluate_policy, load_checkpoint
+    from mamba_rl.evaluate import HELD_OUT_SEED, Policy, evaluate_policy
+    from mamba_rl.load import load_checkpoint
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 

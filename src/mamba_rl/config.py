@@ -380,9 +380,6 @@ def _validate_combinations(config: Config) -> None:
                           f"env_kwargs.NAME=VALUE), got {config.env_kwargs!r}")
     if not isinstance(config.baseline, dict):
         raise ConfigError("baseline must be a mapping of a baseline's hyperparameters (baseline.NAME=VALUE)")
-    if config.baseline and config.agent == "dreamer":
-        raise ConfigError(f"baseline.* sets a model-free baseline's hyperparameters, but agent=dreamer (preset "
-                          f"{config.preset!r}); use --preset rl2, varibad, varibad-local or hyperx")
 
 
 def config_from_dict(values: dict) -> Config:

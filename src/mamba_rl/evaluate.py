@@ -1,22 +1,20 @@
-"""Evaluation on held-out task sets: total and per-sub-episode returns; loading a run directory into a policy."""
+"""Evaluation on held-out task sets: total and per-sub-episode returns; a trained MAMBA / Dreamer agent as a policy."""
 
 from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mamba_rl.checkpoint import Checkpointer, CheckpointError
 from mamba_rl.config import Config
 from mamba_rl.dreamer.agent import DreamerAgent, PolicyCarry, TrainState
 from mamba_rl.envs.observations import IMAGE_KEY, VECTOR_KEY, Observation, vector_part
 from mamba_rl.envs.vector import VectorMetaEnv
-from mamba_rl.run_setup import build_agent, make_env, read_run_config
+from mamba_rl.run_setup import make_env
 
 HELD_OUT_SEED = 1_000_003  # fixed across runs so that every run is scored on the same tasks
 EVAL_BATCH = 100  # meta-episodes evaluated side by side
@@ -219,28 +217,5 @@ def evaluate_policy(policy: Policy, episodes: int = 1000, seed: int = HELD_OUT_S
                       np.concatenate([r.sub_returns for r in results]), task_set_hash(tasks))
 
 
-def load_policy(run_dir: str | Path, checkpoint: str = "best", seed: int = 0) -> Policy:
-    """Load a run directory into a `Policy` (deterministic actions: the actor's mode)."""
-    return load_checkpoint(run_dir, checkpoint, seed)[0]
-
-
-def load_checkpoint(run_dir: str | Path, checkpoint: str = "best", seed: int = 0) -> tuple[Policy, dict[str, Any]]:
-    """`load_policy`, also returning the metadata saved with the checkpoint (`env_steps`, `updates`, ...)."""
-    if checkpoint not in ("best", "latest"):
-        raise ValueError(f"checkpoint must be 'best' or 'latest', got {checkpoint!r}")
-    config = read_run_config(run_dir)
-    if config.agent != "dreamer":
-        from mamba_rl.baselines.run import load_baseline_checkpoint
-
-        return load_baseline_checkpoint(config, run_dir, checkpoint)
-    agent = build_agent(config)
-    checkpointer = Checkpointer(Path(run_dir) / "checkpoints")
-    try:
-        state, metadata = checkpointer.restore(checkpoint, agent.init_state())
-    finally:
-        checkpointer.close()
-    return Policy(agent, state, seed=seed), metadata
-
-
-__all__ = ["EvalResult", "Policy", "SubEpisodeTally", "evaluate_policy", "load_checkpoint", "load_policy",
-           "run_meta_episodes", "task_set_hash", "CheckpointError", "HELD_OUT_SEED"]
+__all__ = ["EvalResult", "Policy", "SubEpisodeTally", "evaluate_policy",
+           "run_meta_episodes", "task_set_hash", "HELD_OUT_SEED"]

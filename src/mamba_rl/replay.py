@@ -12,7 +12,12 @@ name. `MetaEpisodeReplay.load` rebuilds the replay from those files for `--resum
 Sampling:
 - `sample_full` (MAMBA): whole meta-episodes from their first step, cut to a prefix length.
 - `sample_chunks` (Dreamer): random windows inside episodes.
-Both pad short episodes with zeros at the end and add `mask f32[B, length]` (1 valid, 0 padding).
+Both pad short episodes with zeros at the end and add `mask f32[B, length]` (1 valid, 0 padding);
+`sample_batch` gives either as the world model's training `Batch`.
+
+Collection: `begin` starts the N training envs' meta-episodes, `add_steps` appends one vector-env step to them
+and stores each one that ends; `under_way_snapshot` / `restore_under_way` save and restore the meta-episodes
+still under way, for a resume that continues exactly.
 """
 
 from __future__ import annotations
@@ -26,9 +31,14 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from mamba_rl.atomic_file import write_atomically
+from mamba_rl.dreamer.world_model import Batch
+from mamba_rl.envs.observations import Observation, from_replay_fields, take, to_replay_fields, vector_part
+from mamba_rl.envs.vector import StepBatch
 
 MASK_KEY = "mask"
 _EPISODE_FILE = re.compile(r"^(?P<index>\d{8,})-(?P<length>\d+)\.npz$")
@@ -277,6 +287,48 @@ class MetaEpisodeReplay:
             replay._store(_StoredEpisode(index, length, arrays, file))
         return replay
 
+    # ---------------------------------------------------------------- collection
+
+    def begin(self, obs: Observation, action_dim: int) -> None:
+        """Start a meta-episode in each of the N envs from their first observations `obs` [N, ...]."""
+        self._under_way = _UnderWay(len(vector_part(obs)), action_dim)
+        for i in range(self._under_way.num_envs):
+            self._under_way.start(i, take(obs, i))
+
+    def add_steps(self, step: StepBatch, actions: np.ndarray, is_terminal: np.ndarray) -> list[float]:
+        """One step of the N envs: `actions` f32[N, A] led to `step`; is_terminal bool[N]. An env that only returned
+        a first observation (an auto-reset) starts a new meta-episode; each meta-episode that ends is stored.
+        Returns the returns of the meta-episodes that ended, in env order."""
+        finished = []
+        for i in range(self._under_way.num_envs):
+            if step.is_first[i]:
+                self._under_way.start(i, take(step.obs, i))
+                continue
+            episode = self._under_way.append(i, take(step.obs, i), actions[i], step.reward[i], step.is_last[i],
+                                             is_terminal[i])
+            if episode is not None:
+                self.add(episode)
+                finished.append(float(episode["reward"].sum()))  # the first entry's reward is 0
+        return finished
+
+    def under_way_snapshot(self, obs: Observation, max_length: int) -> dict[str, np.ndarray]:
+        """The meta-episodes under way as arrays [N, max_length, ...] (zero-padded past each env's `length`)."""
+        return self._under_way.snapshot(self._under_way.first_row(take(obs, 0)), max_length)
+
+    def restore_under_way(self, arrays: dict[str, np.ndarray], obs: Observation) -> None:
+        """The meta-episodes of an `under_way_snapshot`, with `obs` the envs' current observations."""
+        self._under_way.restore(arrays, self._under_way.first_row(take(obs, 0)))
+
+    def sample_batch(self, rng: np.random.Generator, batch_size: int, length: int, sampling: str) -> Batch:
+        """A training batch [B, length]: whole meta-episodes from their start (sampling="full", MAMBA) or windows
+        inside them ("chunks", Dreamer)."""
+        sample = self.sample_full if sampling == "full" else self.sample_chunks
+        data = sample(rng, batch_size, length)
+        obs = jax.tree_util.tree_map(jnp.asarray, from_replay_fields(data))
+        return Batch(obs=obs, action=jnp.asarray(data["action"]), reward=jnp.asarray(data["reward"]),
+                     is_first=jnp.asarray(data["is_first"]), is_terminal=jnp.asarray(data["is_terminal"]),
+                     mask=jnp.asarray(data["mask"]))
+
     # ---------------------------------------------------------------- sampling
 
     def _empty_batch(self, batch_size: int, length: int) -> Episode:
@@ -328,6 +380,52 @@ class MetaEpisodeReplay:
                 batch[key][row, : stop - start] = array[start:stop]
             batch[MASK_KEY][row, : stop - start] = 1.0
         return batch
+
+
+class _UnderWay:
+    """The rows of the N meta-episodes under way, until each ends."""
+
+    def __init__(self, num_envs: int, action_dim: int):
+        self.num_envs, self.action_dim = num_envs, action_dim
+        self.rows: list[list[dict[str, np.ndarray]]] = [[] for _ in range(num_envs)]
+
+    def first_row(self, obs: Observation) -> dict:
+        return dict(**to_replay_fields(obs), action=np.zeros(self.action_dim, np.float32), reward=np.float32(0.0),
+                    is_first=True, is_last=False, is_terminal=False)
+
+    def start(self, i: int, obs: Observation) -> None:
+        self.rows[i] = [self.first_row(obs)]
+
+    def snapshot(self, example_row: dict, max_length: int) -> dict[str, np.ndarray]:
+        lengths = np.array([len(rows) for rows in self.rows], np.int32)
+        arrays = {"length": lengths}
+        for key, example in example_row.items():
+            example = np.asarray(example)
+            padded = np.zeros((len(self.rows), max_length, *example.shape), example.dtype)
+            for i, rows in enumerate(self.rows):
+                for t, row in enumerate(rows):
+                    padded[i, t] = row[key]
+            arrays[key] = padded
+        return arrays
+
+    def restore(self, arrays: dict[str, np.ndarray], example_row: dict) -> None:
+        """Numpy scalars and arrays of the dtypes the rows had, their keys in the order of `example_row` (a
+        checkpoint gives them back sorted; the replay files keep the order)."""
+        keys = list(example_row)
+        self.rows = [[{key: arrays[key][i, t] for key in keys} for t in range(int(length))]
+                     for i, length in enumerate(arrays["length"])]
+
+    def append(self, i: int, obs, action, reward, is_last, is_terminal) -> Episode | None:
+        self.rows[i].append(dict(**to_replay_fields(obs), action=action, reward=np.float32(reward), is_first=False,
+                                 is_last=bool(is_last), is_terminal=bool(is_terminal)))
+        if not is_last:
+            return None
+        rows, self.rows[i] = self.rows[i], []
+        episode = {key: np.stack([r[key] for r in rows]) for key in rows[0]}
+        episode["obs"] = episode["obs"].astype(np.float32)
+        episode["action"] = episode["action"].astype(np.float32)
+        episode["reward"] = episode["reward"].astype(np.float32)
+        return episode
 
 
 # -------------------------------------------------------------------- files

@@ -16,10 +16,10 @@ takes one writer at a time (`run_lock`): a run that another process is training 
 
 The estimate (seconds per run, printed in the plan) is measured on the machine running the command, once per
 (env, preset) that has a run to do: the update of `bench.update_timer(config)` (a full-length batch), timed over
-TIMED_UPDATES updates after its compilation, and one vectorised collection step (the policy's act and an env
-step of `num_envs` envs) timed by `bench.measure_collection`. A run's estimate is
+`bench.SWEEP_TIMED_UPDATES` updates after its compilation, and one vectorised collection step (the policy's act
+and an env step of `num_envs` envs) timed by `bench.measure_collection` (`bench.sweep_timing`). A run's estimate is
     update compilation + updates x update time + steps / collection rate + evaluations x their act-and-step calls,
-with the updates those `train.updates_due` owes between the run's current and target steps (plus
+with the updates those `runs.dreamer.updates_due` owes between the run's current and target steps (plus
 `pretrain_updates` for a new run) and one evaluation per `eval_every` steps plus the final one. For
 `sampling=chunks` the update time is scaled by chunk_length / meta-episode length (those presets use every step
 of a sequence, so the cost grows with its length); with a world-model horizon schedule the full-length update is
@@ -33,7 +33,7 @@ run: status before, status after, wall-clock seconds, estimate, error), rewritte
 prints the plan and writes nothing.
 
 Backends: `sequential` (one run after the other in this process), `seeds` (the seeds of each (env, preset)
-trained together by `multi_seed.train_seeds` into the same directories), `pool` (a local process pool, one run
+trained together by `runs.loop.train_seeds` into the same directories), `pool` (a local process pool, one run
 per task) and `ray` (one run per Ray task; Ray is imported only for this backend). A run that raises is
 recorded as `failed` with the error's last line and the others go on; the command exits 1 when a run failed or
 was blocked.
@@ -61,11 +61,9 @@ from mamba_rl.config import PRESETS, Config, ConfigError, make_config, parse_ove
 
 PLAN_FILE = "sweep_plan.json"
 STATUS_FILE = "sweep_status.json"
-FINAL_EVAL_FILE = "eval_final.json"  # what `Trainer.finish` writes at the end of a run
+FINAL_EVAL_FILE = "eval_final.json"  # what `RunLoop.finish` writes at the end of a run
 BACKENDS = ("sequential", "seeds", "pool", "ray")
 RAY_MISSING = "the ray backend needs Ray: install the cluster extra: pip install 'mamba-rl[cluster]'"
-TIMED_UPDATES = 2
-COLLECTION_TIMING_STEPS = 100
 ESTIMATE_INCLUDES = ("update compilation + updates x measured update time (x chunk_length / meta-episode length "
                      "for sampling=chunks) + steps / measured collection rate + evaluations x their act-and-step "
                      "calls; not checkpoints, replay loading, other compilations; one run at a time")
@@ -120,10 +118,9 @@ class PlannedRun:
 def env_dir_name(env_id: str) -> str:
     """A file-system-safe directory name for an env id: its alias where it has one ('mamba_rl/PRN-v0' -> 'PRN'),
     else the id with every character outside [A-Za-z0-9._-] replaced by '_'."""
-    from mamba_rl.envs.registry import _ALIASES, canonical_id
+    from mamba_rl.envs.registry import alias_of, canonical_id
 
-    gym_id = canonical_id(env_id)
-    alias = {target: name for name, target in _ALIASES.items()}.get(gym_id, gym_id)
+    alias = alias_of(canonical_id(env_id))
     name = re.sub(r"[^A-Za-z0-9._-]", "_", alias)
     return "_" + name if name in ("", ".", "..") else name
 
@@ -151,6 +148,7 @@ def plan_sweep(env_ids: list[str], presets: list[str], seeds: list[int], steps: 
     (an unknown env id) for bad input before anything is written. steps: every run's budget, or the --steps
     values ((preset or None, N) pairs, `preset_budgets`)."""
     from mamba_rl.run_setup import make_env
+    from mamba_rl.runs.agents import agent_of
 
     overrides = dict(overrides or {})
     for key, option in (("seed", "--seeds"), ("steps", "--steps")):
@@ -171,6 +169,7 @@ def plan_sweep(env_ids: list[str], presets: list[str], seeds: list[int], steps: 
         env_dirs[env_dir] = env_id
         for preset in presets:
             base = make_config(preset, env_id, {**overrides, "steps": budgets[preset], "seed": 0})
+            agent_of(base.agent).check_fields(base)
             make_env(base, 1, 0).close()  # an unknown env id or a bad env_kwargs fails here, naming it
             for seed in seeds:
                 run = PlannedRun(env_id, preset, seed, out / env_dir / preset / f"seed_{seed}",
@@ -257,35 +256,18 @@ class Timing:
 
 
 def measure_timing(config: Config) -> Timing:
-    import jax
+    """What a run of `config` costs here: its agent's measurement (`runs.agents`)."""
+    from mamba_rl.runs.agents import agent_of  # the sweep's command line starts without JAX
 
-    if config.agent != "dreamer":
-        from mamba_rl.baselines.run import measure_iteration
-
-        return Timing(**measure_iteration(config), step_call_s=0.0, sequence_length=0)
-    from mamba_rl.bench import measure_collection, update_timer
-    from mamba_rl.run_setup import make_env
-
-    one_update, info = update_timer(config)
-    times = []
-    for _ in range(TIMED_UPDATES):
-        start = time.perf_counter()
-        jax.block_until_ready(one_update())
-        times.append(time.perf_counter() - start)
-    collection = measure_collection(config, repeats=1, steps=COLLECTION_TIMING_STEPS)
-    env = make_env(config, 1, 0)
-    shape = env.num_sub_episodes, env.meta_episode_length
-    env.close()
-    return Timing(update_s=min(times), compile_s=info["compile_s"],
-                  step_call_s=collection["num_envs"] / collection["collect_env_steps_per_s_median"],
-                  sequence_length=info["sequence_length"], num_sub_episodes=shape[0], meta_episode_length=shape[1])
+    fields = agent_of(config.agent).measure_timing(config)
+    return Timing(**{"step_call_s": 0.0, "sequence_length": 0, **fields})
 
 
 def estimate_run_s(run: PlannedRun, timing: Timing) -> float:
     """Seconds the run should take from where it stands to its target steps (the module docstring says what is
     counted)."""
     from mamba_rl.evaluate import EVAL_BATCH
-    from mamba_rl.train import updates_due
+    from mamba_rl.runs.dreamer import updates_due
 
     c, start, end = run.config, run.env_steps, run.target_steps
     evaluations = end // c.eval_every - start // c.eval_every + 1
@@ -482,7 +464,7 @@ def train_one(config: Config | int, run_dir: str, resume: bool, progress: bool =
     """Train one run (or resume it: `config` is then its step budget); returns its outcome instead of raising."""
     start = time.perf_counter()
     try:
-        from mamba_rl.train import train
+        from mamba_rl.runs.loop import train
 
         summary = train(config, run_dir, resume=resume, progress=progress)
     except Exception as error:  # noqa: BLE001 - a failed run is reported, the sweep goes on
@@ -523,7 +505,7 @@ def run_sequential(runs: list[PlannedRun], book: StatusBook, progress: bool) -> 
 def run_seed_groups(runs: list[PlannedRun], book: StatusBook, progress: bool) -> None:
     """The seeds of each (env, preset) in one process and one batched update; new and resumed seeds (and resumed
     seeds with different budgets) form separate groups, since `train_seeds` starts or resumes them all alike."""
-    from mamba_rl.multi_seed import train_seeds
+    from mamba_rl.runs.loop import train_seeds
 
     groups: dict[tuple, list[PlannedRun]] = {}
     for run in runs:

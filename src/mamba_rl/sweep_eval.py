@@ -187,7 +187,8 @@ def score_run(run_dir: Path, sweep_dir: Path, checkpoints: Sequence[str], episod
               advance: Callable[[], None]) -> tuple[dict[str, Any], bool]:
     """RUN/eval_sweep.json's record, evaluated now or reused; (record, cached). Raises RunSkipped. `advance()` is
     called after each checkpoint evaluated."""
-    from mamba_rl.evaluate import HELD_OUT_SEED, evaluate_policy, load_checkpoint
+    from mamba_rl.evaluate import HELD_OUT_SEED, evaluate_policy
+    from mamba_rl.load import load_checkpoint
 
     config = _read_json(run_dir / "config.json")
     if config is None:

@@ -46,7 +46,7 @@ def resolve_functional_env(env: str | FunctionalEnv, env_kwargs: dict[str, Any] 
     functional = make_functional(env, **(env_kwargs or {}))
     if functional is None:
         raise ValueError(f"{env!r} has no functional (pure-JAX) form, which these functions need; `mamba-rl train "
-                         f"--preset rl2` (mamba_rl.train.train) trains the baselines on it through Gymnasium vector "
+                         f"--preset rl2` (mamba_rl.train) trains the baselines on it through Gymnasium vector "
                          f"envs")
     return functional
 

@@ -159,7 +159,7 @@ class DreamerAgent:
             critic_tx=_adam(config.critic_lr, config.ac_eps, config.ac_clip),
             act=jax.jit(self._act, static_argnames=("explore",)),
             train_step=jax.jit(self._train_step, donate_argnums=(0,)),
-            # S seeds of this config at once: every argument gains a leading seed axis (`MultiSeedTrainer`).
+            # S seeds of this config at once: every argument gains a leading seed axis (`runs/seeds.py`).
             act_seeds=jax.jit(jax.vmap(functools.partial(self._act, explore=True))),
             train_step_seeds=jax.jit(self._train_step_seeds, donate_argnums=(0,)))
 

@@ -72,6 +72,11 @@ def _gymnasium_creator(make: Callable[..., FunctionalEnv]) -> Callable[..., gymn
     return create
 
 
+def alias_of(gym_id: str) -> str:
+    """The short alias of a Gymnasium id ('mamba_rl/PRN-v0' -> 'PRN'), or the id itself where it has none."""
+    return {target: name for name, target in _ALIASES.items()}.get(gym_id, gym_id)
+
+
 def canonical_id(env_id: str) -> str:
     """The Gymnasium id of an alias (e.g. 'PRN' -> 'mamba_rl/PRN-v0'); any other id unchanged."""
     if env_id not in _ALIASES and env_id not in _FUNCTIONAL and env_id not in _GYMNASIUM_ONLY:

@@ -176,7 +176,7 @@ def trained_pictures(sweep: Sweep, group: Group, checkpoint: str, picture_path: 
     run_dir, seed = best
     label = f"{group.env}, {group.preset} seed {seed} ({checkpoint} checkpoint)"
     try:
-        from mamba_rl.evaluate import load_policy
+        from mamba_rl.load import load_policy
 
         policy = load_policy(run_dir, checkpoint)
     except Exception as error:  # a run without a loadable policy
