@@ -326,15 +326,15 @@ class DreamerLearner:
         return self.log_if_due()
 
     def advance(self, until: list[int]) -> Rows:
-        """Steps, each followed by the updates it makes due, until env step until[0] or the budget."""
-        rows: Rows = []
+        """Steps, each followed by the updates it makes due, until env step until[0], a metrics row, or the
+        budget."""
         while True:
             self.collect(self.policy_actions())
             self.check_stop()
             self.train_owed()
-            rows += self.log_if_due()
+            rows = self.log_if_due()
             self.display.refresh()
-            if self.finished or self.env_steps >= until[0]:
+            if rows or self.finished or self.env_steps >= until[0]:
                 return rows
 
     def next_key(self) -> jax.Array:

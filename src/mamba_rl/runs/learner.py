@@ -9,8 +9,8 @@ signals, evaluations, the display. A learner provides:
     env_steps, updates        the slowest member's counters (what the display shows)
     start(display, check_stop)  before the first step; `check_stop()` raises at a safe point once a stop came
     catch_up() -> Rows        what a resumed run still owed at its checkpoint (updates between a step and its jobs)
-    advance(until) -> Rows    train until a member's env steps reach until[member] or all finish (at least one
-                              step); Rows are its metrics rows
+    advance(until) -> Rows    train until a member's env steps reach until[member], a metrics row is due, or
+                              all finish (at least one step); Rows are the metrics rows, logged as they come
     close()
 
 and per member:

@@ -127,20 +127,19 @@ class SeedsLearner:
 
     def advance(self, until: list[int]) -> Rows:
         """Lockstep steps of the live seeds, each followed by the updates it makes due, until a live seed reaches
-        its until[i] or all have finished."""
-        rows: Rows = []
+        its until[i], a metrics row is due, or all have finished."""
         while True:
             live = [i for i, learner in enumerate(self.learners) if not learner.finished]
             self._collect(live)
             self.check_stop()
             self._train_owed()
-            rows += [row for i in live for row in self.learners[i].log_if_due()]
+            rows = [row for i in live for row in self.learners[i].log_if_due()]
             self.display.refresh()
             if all(learner.finished for learner in self.learners):
                 for member in self.members:  # each seed's learner holds its final state, as a single run's does
                     member.sync()
                 return rows
-            if any(self.learners[i].env_steps >= until[i] for i in live):
+            if rows or any(self.learners[i].env_steps >= until[i] for i in live):
                 return rows
 
     def _collect(self, live: list[int]) -> None:
