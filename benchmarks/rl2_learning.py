@@ -34,6 +34,15 @@ PAPER_PRN = {"rl2": 239.0, "varibad": 218.0}  # the MAMBA paper's Table 1 on PRN
 TARGET = 180.0  # within 20M env steps
 
 
+
+def sub_means(row: dict) -> list[float]:
+    """The mean held-out return of each sub-episode, from an evaluation row (eval/sub1_mean, eval/sub2_mean, ...)."""
+    means, k = [], 1
+    while f"eval/sub{k}_mean" in row:
+        means.append(row[f"eval/sub{k}_mean"])
+        k += 1
+    return means
+
 def plot(curve: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
     steps = [s / 1e6 for s in curve["env_steps"]]
@@ -70,10 +79,10 @@ def main() -> None:
     train = train_varibad if args.algorithm == "varibad" else train_rl2
 
     def log(row: dict) -> None:
-        if "held_out_return_mean" in row:
-            print(f"{row['env_steps']:>11,} steps  {row['wall_clock_s']:7.0f} s  held-out return "
-                  f"{row['held_out_return_mean']:6.1f} +- {row['held_out_return_std']:5.1f}  "
-                  f"sub-episodes {[round(x, 1) for x in row['held_out_sub_means']]}", flush=True)
+        if "eval/return_mean" in row:
+            print(f"{row['step']:>11,} steps  {row['wall_time']:7.0f} s  held-out return "
+                  f"{row['eval/return_mean']:6.1f} +- {row['eval/return_std']:5.1f}  "
+                  f"sub-episodes {[round(x, 1) for x in sub_means(row)]}", flush=True)
 
     started = time.strftime("%Y-%m-%d %H:%M")
     result = train("PRN", args.steps, seed=args.seed, config=config, eval_every_steps=args.eval_every,
@@ -84,14 +93,14 @@ def main() -> None:
     curve = {
         "env": "PRN", "algorithm": args.algorithm, "seed": args.seed, "started": started,
         "config": dataclasses.asdict(config),
-        "env_steps": [e["env_steps"] for e in evaluations],
-        "wall_clock_s": [e["wall_clock_s"] for e in evaluations],
-        "return_mean": [e["held_out_return_mean"] for e in evaluations],
-        "return_std": [e["held_out_return_std"] for e in evaluations],
-        "sub_means": [e["held_out_sub_means"] for e in evaluations],
+        "env_steps": [e["step"] for e in evaluations],
+        "wall_clock_s": [e["wall_time"] for e in evaluations],
+        "return_mean": [e["eval/return_mean"] for e in evaluations],
+        "return_std": [e["eval/return_std"] for e in evaluations],
+        "sub_means": [sub_means(e) for e in evaluations],
         "task_set_hash": evaluations[-1]["task_set_hash"],
-        "best_return_mean": max(e["held_out_return_mean"] for e in evaluations),
-        "steps_per_s_overall": last["env_steps"] / last["wall_clock_s"],
+        "best_return_mean": max(e["eval/return_mean"] for e in evaluations),
+        "steps_per_s_overall": last["step"] / last["wall_time"],
         "paper": PAPER_PRN[args.algorithm], "target": TARGET,
         **scripted_returns(Config(env_id="PRN")),
     }

@@ -45,6 +45,15 @@ GRID_WORLD = BASELINE_ENV_DEFAULTS["varibad"]["Rooms"]  # what `--preset varibad
 COLOURS = {"varibad": "tab:blue", "varibad_local": "tab:orange"}
 
 
+
+def sub_means(row: dict) -> list[float]:
+    """The mean held-out return of each sub-episode, from an evaluation row (eval/sub1_mean, eval/sub2_mean, ...)."""
+    means, k = [], 1
+    while f"eval/sub{k}_mean" in row:
+        means.append(row[f"eval/sub{k}_mean"])
+        k += 1
+    return means
+
 def reference_return(meta_fn: MetaEpisodeFn, episodes: int) -> float:
     """Mean held-out return of the scripted Rooms policy, scored by the baselines' own held-out rollout."""
     env = meta_fn.env
@@ -108,22 +117,22 @@ def main() -> None:
         agent = VariBAD(env, base.replace(decode_window=window))
 
         def log(row: dict, name: str = name) -> None:
-            if "held_out_return_mean" in row:
-                print(f"{name:>13} {row['env_steps']:>11,} steps  {row['wall_clock_s']:7.0f} s  held-out return "
-                      f"{row['held_out_return_mean']:6.1f} +- {row['held_out_return_std']:5.1f}", flush=True)
+            if "eval/return_mean" in row:
+                print(f"{name:>13} {row['step']:>11,} steps  {row['wall_time']:7.0f} s  held-out return "
+                      f"{row['eval/return_mean']:6.1f} +- {row['eval/return_std']:5.1f}", flush=True)
 
         result = train_agent(agent, args.steps, args.seed, eval_every_steps=args.eval_every,
                              eval_episodes=args.eval_episodes, log_fn=log)
         evaluations, last = result.evaluations, result.history[-1]
         curve["runs"][name] = {
             "decode_window": window,
-            "env_steps": [e["env_steps"] for e in evaluations],
-            "wall_clock_s": [e["wall_clock_s"] for e in evaluations],
-            "return_mean": [e["held_out_return_mean"] for e in evaluations],
-            "return_std": [e["held_out_return_std"] for e in evaluations],
-            "sub_means": [e["held_out_sub_means"] for e in evaluations],
-            "best_return_mean": max(e["held_out_return_mean"] for e in evaluations),
-            "steps_per_s_overall": last["env_steps"] / last["wall_clock_s"],
+            "env_steps": [e["step"] for e in evaluations],
+            "wall_clock_s": [e["wall_time"] for e in evaluations],
+            "return_mean": [e["eval/return_mean"] for e in evaluations],
+            "return_std": [e["eval/return_std"] for e in evaluations],
+            "sub_means": [sub_means(e) for e in evaluations],
+            "best_return_mean": max(e["eval/return_mean"] for e in evaluations),
+            "steps_per_s_overall": last["step"] / last["wall_time"],
         }
         curve["task_set_hash"] = evaluations[-1]["task_set_hash"]
         histories[name] = result.history

@@ -23,13 +23,13 @@ def test_rl2_trains_on_prn_end_to_end_with_finite_metrics():
     rows = []
     result = train_rl2("PRN", total_steps=9_000, seed=0, num_tasks=16, eval_episodes=20, iterations_per_call=1,
                        log_fn=rows.append)
-    assert len(result.history) == 2 and result.history[-1]["env_steps"] == 2 * 16 * 300
+    assert len(result.history) == 2 and result.history[-1]["step"] == 2 * 16 * 300
     for row in result.history:
         for name in ("policy_loss", "value_loss", "entropy", "approx_kl", "grad_norm", "episode_return"):
-            assert np.isfinite(row[name]), (name, row)
-        assert row["episodes"] == 16  # one whole meta-episode per task per iteration
-    assert [e["env_steps"] for e in result.evaluations] == [0, 9_600]
-    assert all(np.isfinite(e["held_out_return_mean"]) for e in result.evaluations)
+            assert np.isfinite(row[f"train/{name}"]), (name, row)
+        assert row["train/episodes"] == 16  # one whole meta-episode per task per iteration
+    assert [e["step"] for e in result.evaluations] == [0, 9_600]
+    assert all(np.isfinite(e["eval/return_mean"]) for e in result.evaluations)
     assert len(rows) == len(result.history) + len(result.evaluations)
     # the project's held-out tasks: the same hash as the Dreamer evaluation's
     project_tasks = make_env(Config(env_id="PRN"), 1, 0).sample_tasks(20, HELD_OUT_SEED)
@@ -103,5 +103,5 @@ def test_rl2_learns_to_remember_the_good_arm():
     result = train_rl2(TwoArmedBandit(), total_steps=256 * 10 * 80, seed=0, num_tasks=256, config=config,
                        eval_episodes=200, eval_every_steps=10**9, iterations_per_call=40)
     final = result.evaluations[-1]
-    assert final["held_out_return_mean"] > 8.0, final  # a task-ignoring policy scores 5 at best on average
-    assert final["held_out_sub_means"][-1] > 0.9  # the last pull is (almost) always the good arm
+    assert final["eval/return_mean"] > 8.0, final  # a task-ignoring policy scores 5 at best on average
+    assert final[f"eval/sub{TwoArmedBandit.num_sub_episodes}_mean"] > 0.9  # the last pull is (almost) always the good arm

@@ -218,6 +218,6 @@ def test_varibad_trains_on_prn_end_to_end_with_finite_metrics():
     assert len(result.history) == 2
     for row in result.history:
         for name in ("policy_loss", "value_loss", "entropy", "vae_loss", "reconstruction", "kl", "episode_return"):
-            assert np.isfinite(row[name]), (name, row)
+            assert np.isfinite(row[f"train/{name}"]), (name, row)
     assert int(result.state.buffer.size) == 32  # both iterations' meta-episodes were stored
-    assert all(np.isfinite(e["held_out_return_mean"]) for e in result.evaluations)
+    assert all(np.isfinite(e["eval/return_mean"]) for e in result.evaluations)

@@ -99,9 +99,11 @@ def train_agent(
     """Train ``agent`` (``RL2``, ``VariBAD`` or ``HyperX``) for at least ``total_steps`` env steps (whole
     iterations of N x T).
 
-    ``log_fn`` receives every iteration's row (``env_steps``, ``wall_clock_s``, ``iteration``, the agent's metrics and
-    ``episode_return``, the mean return of the meta-episodes finished in that iteration) and every evaluation's row
-    (``held_out_return_mean``, ``held_out_return_std``, ``held_out_sub_means``, ``task_set_hash``). Evaluations run
+    The rows use a run directory's metrics names (metrics.jsonl): ``log_fn`` receives every iteration's row
+    (``step``: env steps, ``wall_time``, ``train/updates``: the iteration, and ``train/NAME`` for each of the agent's
+    metrics, ``train/episode_return`` the mean return of the meta-episodes finished in that iteration) and every
+    evaluation's row (``step``, ``wall_time``, ``eval/return_mean``, ``eval/return_std``, ``eval/subK_mean``,
+    ``eval/subK_std``, ``eval/episodes``, and ``task_set_hash``). Evaluations run
     before training, when ``eval_every_steps`` more steps were taken since the last one (checked after each chunk)
     and at the end. ``max_seconds`` stops early (after the chunk that passes it) on a wall-clock budget.
     """
@@ -135,15 +137,16 @@ def train_agent(
     return result
 
 
-def _evaluation_row(scores, env_steps: int, wall_clock_s: float) -> dict[str, Any]:
-    return {"env_steps": env_steps, "wall_clock_s": wall_clock_s,
-            "held_out_return_mean": float(scores.returns.mean()), "held_out_return_std": float(scores.returns.std()),
-            "held_out_sub_means": scores.sub_returns.mean(0).tolist(), "task_set_hash": scores.task_set_hash}
+def _evaluation_row(scores, env_steps: int, wall_time: float) -> dict[str, Any]:
+    summary = scores.summary()
+    return {"step": env_steps, "wall_time": wall_time,
+            **{f"eval/{k}": v for k, v in summary.items() if k != "task_set_hash"},
+            "task_set_hash": summary["task_set_hash"]}
 
 
 def _iteration_rows(metrics: dict[str, Any], chunk: int, done: int, steps_per_iteration: int,
-                    wall_clock_s: float) -> list[dict[str, Any]]:
+                    wall_time: float) -> list[dict[str, Any]]:
     """One row per iteration of a chunk: metrics {name: [chunk]} after `done` earlier iterations."""
-    return [{"iteration": done + i + 1, "env_steps": (done + i + 1) * steps_per_iteration,
-             "wall_clock_s": wall_clock_s, **{name: float(np.asarray(v)[i]) for name, v in metrics.items()}}
+    return [{"step": (done + i + 1) * steps_per_iteration, "wall_time": wall_time, "train/updates": done + i + 1,
+             **{f"train/{name}": float(np.asarray(v)[i]) for name, v in metrics.items()}}
             for i in range(chunk)]
