@@ -121,7 +121,7 @@ def uninterrupted(tmp_path_factory):
 
 @pytest.mark.slow
 def test_stopped_mid_meta_episode_with_an_update_owed_then_resumed_gives_the_same_metrics(
-        uninterrupted, tmp_path, monkeypatch):
+        uninterrupted, tmp_path, monkeypatch, capsys):
     run_dir = tmp_path / "run"
     real_collect = DreamerLearner.collect
 
@@ -139,7 +139,9 @@ def test_stopped_mid_meta_episode_with_an_update_owed_then_resumed_gives_the_sam
         episodes = checkpointer.restore_extras("latest")["episodes"]
     assert episodes["length"].tolist() == [6, 6]  # the first observation and 5 steps of each env's meta-episode
 
-    train(None, run_dir, resume=True, progress=False)
+    capsys.readouterr()
+    train(None, run_dir, resume=True, progress="lines")
+    assert f"resuming {run_dir} from env step 50 (updates " in capsys.readouterr().out  # said before it goes on
     rows, files = uninterrupted
     resumed = metric_rows(run_dir)
     assert updates_after(rows, 50) >= 20

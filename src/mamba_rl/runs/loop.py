@@ -236,6 +236,11 @@ class RunLoop:
             run.start_clocks()
         display = self.display = Display(self, self.progress)
         with self._stop, display:
+            for run in self.runs:
+                if run.resuming:
+                    best = "-" if not math.isfinite(run.best_return) else f"{run.best_return:.2f}"
+                    display.message(f"resuming {run.run_dir} from env step {run.member.env_steps:,} (updates "
+                                    f"{run.member.updates:,}, best return {best})")
             try:
                 self.learner.start(display, self._stop.check)
                 # what a run stopped between an update and its periodic jobs owed first, then those jobs
