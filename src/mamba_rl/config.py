@@ -2,7 +2,7 @@
 
 A `Config` is a frozen dataclass; every field carries a one-line meaning in its metadata (shown by
 `mamba-rl train --help-config`). `make_config(preset, env_id, overrides)` applies, in order: the defaults below
-(the DreamerV3 / MAMBA reference values; README, "What MAMBA is here"), the per-environment defaults of the reference
+(the DreamerV3 / MAMBA reference values; docs/mamba.md), the per-environment defaults of the reference
 configs (each family's `training_defaults`, envs/families/<name>/spec.py), the preset, the preset's per-family settings (`PRESET_ENV_DEFAULTS`), then the user's overrides, and
 validates the result. `load_config_file` reads overrides from a JSON or YAML file (`mamba-rl train --config`).
 """
@@ -35,7 +35,7 @@ class Config:
                     choices=("dreamer", "rl2", "varibad", "hyperx"))
     baseline: dict = _f({}, "a model-free baseline's own hyperparameters by name, over its defaults and its "
                         "per-environment ones (set as baseline.NAME=VALUE, e.g. baseline.lr=3e-4, "
-                        "baseline.num_tasks=64; README, Model-free baselines)")
+                        "baseline.num_tasks=64; docs/baselines.md)")
     seed: int = _f(0, "seed of every random number in the run")
     steps: int = _f(100_000, "real environment steps to train for")
     num_envs: int = _f(10, "parallel environments used for collection")
@@ -161,13 +161,13 @@ PRESETS: dict[str, dict[str, Any]] = {
     # H' from 50 to the full meta-episode over the first 200k real env steps.
     "mamba-schedule": dict(sampling="full", initial_wm_horizon=50, wm_horizon_steps=200_000),
     "mamba-no-reward-obs": dict(sampling="full", reward_in_obs=False),
-    # Not the paper: MAMBA tuned for few updates (~1 per 300 env steps on PRN). A 10x world-model learning rate
-    # and a quarter of the loss indices at unusual-reward steps let the reward head fit PRN's rare goal rewards
-    # in ~350 updates instead of thousands (benchmarks/README.md, "World-model fit on a fixed replay"); the
-    # reward head reads the deterministic state only, so that it predicts the reward as imagination needs it
-    # instead of copying it from the observation ("What the prior imagines"); the paper's own Dreamer-Tune
-    # table's imagination horizon of 10, from 64 starts per sequence (DreamerV3's B x 64) so that an update
-    # costs about what the reference's 512 starts x 1 transition cost; faster actor and critic.
+    # Not the paper: MAMBA tuned for few updates (1 per 300 env steps on PRN at the paper's train ratio). A 10x
+    # world-model learning rate and a quarter of the loss indices at unusual-reward steps let the reward head fit
+    # PRN's rare goal rewards in hundreds of updates instead of thousands (docs/results.md, "The paper presets and
+    # the paper's code"); the reward head reads the deterministic state only, so that it predicts the reward as
+    # imagination needs it instead of copying it from the observation (docs/mamba.md, "mamba-fast"); the paper's
+    # own Dreamer-Tune table's imagination horizon of 10, from 64 starts per sequence (DreamerV3's B x 64) so that
+    # an update costs about what the reference's 512 starts x 1 transition cost; faster actor and critic.
     "mamba-fast": dict(sampling="full", model_lr=1e-3, wm_reward_indices=0.25, reward_head_input="deter",
                        imag_horizon=10, imag_starts=64, actor_lr=1e-4, critic_lr=3e-4),
     # Not the paper: a first run that finishes in minutes on a laptop CPU. `mamba-fast`'s learning settings on
@@ -180,8 +180,8 @@ PRESETS: dict[str, dict[str, Any]] = {
                        train_ratio=0.3, steps=20_000, eval_every=4_000, eval_tasks=50, checkpoint_every=4_000,
                        log_every=1_000),
     # The model-free baselines (src/mamba_rl/baselines): the original hyperparameters in `baseline` defaults and
-    # their per-environment values (baselines/run.py); their own step budgets (the paper's 10-100M frames are an
-    # hour or less here), evaluations every 500k and checkpoints every 1M steps.
+    # their per-environment values (baselines/run.py); their own step budgets (a fraction of the paper's 10-100M
+    # frames: docs/results.md, "Model-free baselines"), evaluations every 500k and checkpoints every 1M steps.
     **{name: dict(agent=agent, baseline=baseline, steps=20_000_000, eval_every=500_000, checkpoint_every=1_000_000,
                   log_every=50_000)
        for name, agent, baseline in (("rl2", "rl2", {}), ("varibad", "varibad", {}),
@@ -190,8 +190,8 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 # Per-preset, per-family settings applied after the preset (before the user's overrides): the tiny preset's short
 # sub-episodes (PRN's goal is 10 steps away, so 30 steps still leave room to search the half circle), and
-# mamba-fast's two updates per 300 PRN steps (its learning follows the update count: 202.5 at 500k real steps with
-# train_ratio 0.02 against 151.4 with 0.01, seed 0; benchmarks/README.md, "`mamba-fast` on PRN").
+# mamba-fast's two updates per 300 PRN steps (its learning follows the update count, so twice the updates reach
+# the same return in half the env steps: docs/results.md, "mamba-fast on PRN").
 PRESET_ENV_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
     "mamba-fast": {"PRN": dict(train_ratio=0.02)},
     "mamba-tiny": {"PRN": dict(env_kwargs={"sub_episode_length": 30}),
