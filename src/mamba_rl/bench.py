@@ -211,10 +211,10 @@ def run_throughput(output: Path, repeats: int = 10, overrides: dict | None = Non
 
 
 def _plot(result: dict, path: Path) -> None:
-    import matplotlib
+    import matplotlib  # matplotlib loads only when the figure is drawn (start-up time)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after use("Agg"): no display needed
 
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
     times = result["update"]["update_s_all"]

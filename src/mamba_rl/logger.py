@@ -12,6 +12,7 @@ kept in `wandb_id.txt`, so that a resumed run continues the same W&B run.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import os
@@ -66,7 +67,7 @@ class RunLogger:
             self._file.flush()
         self._writer = None
         if use_tensorboard:
-            from tensorboardX import SummaryWriter
+            from tensorboardX import SummaryWriter  # ~0.4 s to import: only when TensorBoard files are written
 
             self._writer = SummaryWriter(str(self.directory / TENSORBOARD_DIR), flush_secs=10)
         self._wandb_run = _start_wandb(wandb_project, self.directory, run_config) if wandb_project else None
@@ -120,15 +121,13 @@ class RunLogger:
 
 
 def wandb_available() -> bool:
-    import importlib.util
-
     return importlib.util.find_spec("wandb") is not None
 
 
 def _start_wandb(project: str, directory: Path, run_config: Mapping[str, Any] | None):
     """A W&B run in `project` named after the run directory; the id in WANDB_ID_FILE resumes it."""
     try:
-        import wandb
+        import wandb  # the [wandb] extra
     except ImportError:
         raise ImportError(f"logging to Weights & Biases (--wandb {project}) needs wandb: {WANDB_INSTALL_HINT}") \
             from None

@@ -58,6 +58,7 @@ from typing import Any
 
 from mamba_rl.atomic_file import write_atomically
 from mamba_rl.config import PRESETS, Config, ConfigError, make_config, parse_overrides
+from mamba_rl.runs.agents import agent_of
 
 PLAN_FILE = "sweep_plan.json"
 STATUS_FILE = "sweep_status.json"
@@ -118,7 +119,7 @@ class PlannedRun:
 def env_dir_name(env_id: str) -> str:
     """A file-system-safe directory name for an env id: its alias where it has one ('mamba_rl/PRN-v0' -> 'PRN'),
     else the id with every character outside [A-Za-z0-9._-] replaced by '_'."""
-    from mamba_rl.envs.registry import alias_of, canonical_id
+    from mamba_rl.envs.registry import alias_of, canonical_id  # the CLI starts without JAX
 
     alias = alias_of(canonical_id(env_id))
     name = re.sub(r"[^A-Za-z0-9._-]", "_", alias)
@@ -147,8 +148,7 @@ def plan_sweep(env_ids: list[str], presets: list[str], seeds: list[int], steps: 
     """Every (env, preset, seed) run with its status read from its directory; raises ConfigError / ValueError
     (an unknown env id) for bad input before anything is written. steps: every run's budget, or the --steps
     values ((preset or None, N) pairs, `preset_budgets`)."""
-    from mamba_rl.run_setup import make_env
-    from mamba_rl.runs.agents import agent_of
+    from mamba_rl.run_setup import make_env  # the CLI starts without JAX
 
     overrides = dict(overrides or {})
     for key, option in (("seed", "--seeds"), ("steps", "--steps")):
@@ -181,7 +181,7 @@ def plan_sweep(env_ids: list[str], presets: list[str], seeds: list[int], steps: 
 
 def read_status(run: PlannedRun) -> None:
     """Set `run.status`, `env_steps`, `target_steps` (and `reason`) from what its directory holds."""
-    from mamba_rl.checkpoint import Checkpointer, CheckpointError
+    from mamba_rl.checkpoint import Checkpointer, CheckpointError  # the CLI starts without JAX
 
     requested = run.config.steps
     config_path = run.run_dir / "config.json"
@@ -230,7 +230,7 @@ def _read_json(path: Path) -> dict[str, Any] | None:
 def config_differences(saved: dict[str, Any], planned: Config) -> list[str]:
     """Fields in which a run directory's saved config differs from the sweep's, `steps` aside (a resume may raise
     it) and the env id compared by what it names (an alias and its Gymnasium id are the same env)."""
-    from mamba_rl.envs.registry import canonical_id
+    from mamba_rl.envs.registry import canonical_id  # the CLI starts without JAX
 
     wanted = json.loads(json.dumps(planned.to_dict()))  # JSON types, as config.json holds them
     names = sorted(k for k in saved.keys() | wanted.keys() if k != "steps" and saved.get(k) != wanted.get(k))
@@ -257,8 +257,6 @@ class Timing:
 
 def measure_timing(config: Config) -> Timing:
     """What a run of `config` costs here: its agent's measurement (`runs.agents`)."""
-    from mamba_rl.runs.agents import agent_of  # the sweep's command line starts without JAX
-
     fields = agent_of(config.agent).measure_timing(config)
     return Timing(**{"step_call_s": 0.0, "sequence_length": 0, **fields})
 
@@ -266,8 +264,8 @@ def measure_timing(config: Config) -> Timing:
 def estimate_run_s(run: PlannedRun, timing: Timing) -> float:
     """Seconds the run should take from where it stands to its target steps (the module docstring says what is
     counted)."""
-    from mamba_rl.evaluate import EVAL_BATCH
-    from mamba_rl.runs.dreamer import updates_due
+    from mamba_rl.evaluate import EVAL_BATCH  # the CLI starts without JAX
+    from mamba_rl.runs.dreamer import updates_due  # the CLI starts without JAX
 
     c, start, end = run.config, run.env_steps, run.target_steps
     evaluations = end // c.eval_every - start // c.eval_every + 1
@@ -325,7 +323,7 @@ def total_estimate(runs: list[PlannedRun]) -> float | None:
 
 
 def print_plan(runs: list[PlannedRun], backend: str, workers: int, console) -> None:
-    from rich.table import Table
+    from rich.table import Table  # rich: the CLI starts without it
 
     table = Table(title=f"sweep: {len(runs)} runs, backend {backend}")
     for column in ("env", "preset", "seed"):
@@ -431,7 +429,7 @@ class StatusBook:
 
 
 def print_outcome(book: StatusBook, console) -> None:
-    from rich.table import Table
+    from rich.table import Table  # rich: the CLI starts without it
 
     table = Table(title="sweep finished")
     for column in ("run", "before", "after", "wall", "estimate", "return"):
@@ -464,7 +462,7 @@ def train_one(config: Config | int, run_dir: str, resume: bool, progress: bool =
     """Train one run (or resume it: `config` is then its step budget); returns its outcome instead of raising."""
     start = time.perf_counter()
     try:
-        from mamba_rl.runs.loop import train
+        from mamba_rl.runs.loop import train  # the CLI starts without JAX
 
         summary = train(config, run_dir, resume=resume, progress=progress)
     except Exception as error:  # noqa: BLE001 - a failed run is reported, the sweep goes on
@@ -479,13 +477,13 @@ def prepare_worker(env_module_trust: tuple | None = None) -> None:
     that the sweep's own command line trusted (a spawned process starts with none)."""
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     if env_module_trust is not None:
-        from mamba_rl.envs.registry import restore_env_module_trust
+        from mamba_rl.envs.registry import restore_env_module_trust  # the CLI starts without JAX
 
         restore_env_module_trust(env_module_trust)
 
 
 def _env_module_trust() -> tuple:
-    from mamba_rl.envs.registry import trusted_env_modules
+    from mamba_rl.envs.registry import trusted_env_modules  # the CLI starts without JAX
 
     return trusted_env_modules()
 
@@ -505,7 +503,7 @@ def run_sequential(runs: list[PlannedRun], book: StatusBook, progress: bool) -> 
 def run_seed_groups(runs: list[PlannedRun], book: StatusBook, progress: bool) -> None:
     """The seeds of each (env, preset) in one process and one batched update; new and resumed seeds (and resumed
     seeds with different budgets) form separate groups, since `train_seeds` starts or resumes them all alike."""
-    from mamba_rl.runs.loop import train_seeds
+    from mamba_rl.runs.loop import train_seeds  # the CLI starts without JAX
 
     groups: dict[tuple, list[PlannedRun]] = {}
     for run in runs:
@@ -530,8 +528,8 @@ def run_seed_groups(runs: list[PlannedRun], book: StatusBook, progress: bool) ->
 
 
 def run_pool(runs: list[PlannedRun], book: StatusBook, workers: int) -> None:
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    import multiprocessing  # the pool backend's modules load only for it (start-up time)
+    from concurrent.futures import ProcessPoolExecutor, as_completed  # as multiprocessing above
 
     # spawn: a forked child would inherit this process's JAX runtime and its threads, which fork does not copy
     context = multiprocessing.get_context("spawn")
@@ -551,7 +549,7 @@ def run_pool(runs: list[PlannedRun], book: StatusBook, workers: int) -> None:
 
 
 def run_ray(runs: list[PlannedRun], book: StatusBook, address: str, cpus: float, gpus: float) -> None:
-    import ray
+    import ray  # the [cluster] extra
 
     started_here = not ray.is_initialized()
     if started_here:
@@ -664,7 +662,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run_command(args: argparse.Namespace) -> int:
     """`mamba-rl sweep`: plan, print, run; 0 when every run is done, 1 when one failed or was blocked, 2 for
     bad input (ConfigError / ValueError propagate to the command line, which prints them)."""
-    from rich.console import Console
+    from rich.console import Console  # rich: the CLI starts without it
 
     console = Console()
     overrides = parse_overrides(args.set or [])

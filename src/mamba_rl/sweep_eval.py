@@ -86,7 +86,7 @@ def steps_to_convergence(env_steps: Sequence[int], returns: Sequence[float], win
 def read_curve(run_dir: Path) -> dict[str, list]:
     """The evaluations of RUN/metrics.jsonl by env step. A step logged again (a resumed run redoing steps after
     its checkpoint) replaces the rows at and after it, so the steps ascend."""
-    from mamba_rl.logger import read_metrics
+    from mamba_rl.logger import read_metrics  # logger imports numpy: the CLI starts without it
 
     try:
         rows = [row for row in read_metrics(run_dir) if _finite(row.get("eval/return_mean"))]
@@ -165,7 +165,7 @@ def relative_name(path: Path, root: Path) -> str:
 
 def checkpoint_steps(run_dir: Path) -> dict[str, int | None]:
     """The env step each checkpoint was saved at (None: not there)."""
-    from mamba_rl.checkpoint import Checkpointer
+    from mamba_rl.checkpoint import Checkpointer  # the CLI starts without JAX
 
     with Checkpointer(run_dir / "checkpoints") as checkpointer:
         return {name: checkpointer.latest_step(name) for name in CHECKPOINTS}
@@ -173,7 +173,7 @@ def checkpoint_steps(run_dir: Path) -> dict[str, int | None]:
 
 def is_reusable(cached: dict[str, Any] | None, episodes: int, checkpoints: Sequence[str],
                 steps: dict[str, int | None]) -> bool:
-    from mamba_rl.evaluate import HELD_OUT_SEED
+    from mamba_rl.evaluate import HELD_OUT_SEED  # the CLI starts without JAX
 
     if cached is None or any(key not in cached for key in RECORD_KEYS):
         return False
@@ -187,8 +187,8 @@ def score_run(run_dir: Path, sweep_dir: Path, checkpoints: Sequence[str], episod
               advance: Callable[[], None]) -> tuple[dict[str, Any], bool]:
     """RUN/eval_sweep.json's record, evaluated now or reused; (record, cached). Raises RunSkipped. `advance()` is
     called after each checkpoint evaluated."""
-    from mamba_rl.evaluate import HELD_OUT_SEED, evaluate_policy
-    from mamba_rl.load import load_checkpoint
+    from mamba_rl.evaluate import HELD_OUT_SEED, evaluate_policy  # the CLI starts without JAX
+    from mamba_rl.load import load_checkpoint  # the CLI starts without JAX
 
     config = _read_json(run_dir / "config.json")
     if config is None:
@@ -235,7 +235,7 @@ def sweep_row(record: dict[str, Any], run_dir: Path, sweep_dir: Path, checkpoint
 
 def group_runs(rows: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Rows grouped by (env, preset) -> (groups, skipped groups); seeds in ascending order."""
-    import numpy as np
+    import numpy as np  # the CLI starts without numpy
 
     by_key: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for row in rows:
@@ -294,10 +294,11 @@ def evaluate_sweep(directory: str | Path, episodes: int = 1000, checkpoints: Seq
                    force: bool = False, console=None, progress: bool = True) -> dict[str, Any]:
     """Score every run of `directory`, write RUN/eval_sweep.json and DIR/sweep_eval.json; returns the latter's
     record. Raises FileNotFoundError for a missing directory or one holding no runs."""
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.console import Console  # rich: the CLI starts without it
+    from rich.progress import (  # rich: the CLI starts without it
+        BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn)
 
-    from mamba_rl.evaluate import HELD_OUT_SEED
+    from mamba_rl.evaluate import HELD_OUT_SEED  # the CLI starts without JAX
 
     console = console or Console()
     sweep_dir = Path(directory)
@@ -337,7 +338,7 @@ def evaluate_sweep(directory: str | Path, episodes: int = 1000, checkpoints: Seq
 
 
 def print_groups(summary: dict[str, Any], console) -> None:
-    from rich.table import Table
+    from rich.table import Table  # rich: the CLI starts without it
 
     table = Table(title=f"held-out evaluation, {summary['episodes']} tasks per checkpoint (mean ± std over seeds)")
     for column in ("env", "preset", "seeds", "best", "latest", "steps to convergence"):
@@ -398,7 +399,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run_command(args: argparse.Namespace) -> int:
     """`mamba-rl evaluate-sweep`: 0 when every run was scored and every group averaged, 1 when something was
     skipped; a missing or empty DIR raises FileNotFoundError (the command line prints it and exits 2)."""
-    from rich.console import Console
+    from rich.console import Console  # rich: the CLI starts without it
 
     console = Console()
     summary = evaluate_sweep(args.dir, args.episodes, args.checkpoints, args.force, console,

@@ -24,8 +24,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def run_command(args: argparse.Namespace) -> int:
     """0 when written; 2 (one line on stderr) when DIR has no sweep_eval.json."""
-    from mamba_rl.report.build import build_report
-    from mamba_rl.report.sweep_data import SweepEvalMissing
+    from mamba_rl.report.build import build_report  # numpy and matplotlib: the CLI starts without them
+    from mamba_rl.report.sweep_data import SweepEvalMissing  # numpy: the CLI starts without it
 
     try:
         files = build_report(args.sweep_dir, args.out, pictures=not args.no_pictures)

@@ -137,7 +137,7 @@ def sub_episode_bars(sweep: Sweep, path: Path, checkpoint: str) -> Path | None:
 def meta_episode_picture(env_id: str, path: Path, seed: int = 0) -> tuple[Path | None, str]:
     """The scripted reference policy's meta-episode on one held-out task of ``env_id`` (the pictures of
     `mamba-rl envs --show`); returns (path, '') or (None, why there is none)."""
-    from mamba_rl.viz.trajectories import draw_scripted_meta_episode
+    from mamba_rl.viz.trajectories import draw_scripted_meta_episode  # JAX: only when pictures are drawn
 
     try:
         return Path(draw_scripted_meta_episode(env_id, seed, path)["path"]), ""
@@ -176,7 +176,7 @@ def trained_pictures(sweep: Sweep, group: Group, checkpoint: str, picture_path: 
     run_dir, seed = best
     label = f"{group.env}, {group.preset} seed {seed} ({checkpoint} checkpoint)"
     try:
-        from mamba_rl.load import load_policy
+        from mamba_rl.load import load_policy  # JAX: only when pictures are drawn
 
         policy = load_policy(run_dir, checkpoint)
     except Exception as error:  # a run without a loadable policy
@@ -187,7 +187,7 @@ def trained_pictures(sweep: Sweep, group: Group, checkpoint: str, picture_path: 
 
 def _meta_episode_picture(policy, path: Path, label: str) -> Drawn:
     try:
-        from mamba_rl.viz.policy_pictures import draw_policy_meta_episode
+        from mamba_rl.viz.policy_pictures import draw_policy_meta_episode  # JAX: only when pictures are drawn
 
         drawn = draw_policy_meta_episode(policy, path.parent, name=path.stem, gif=False)
     except Exception as error:  # a missing simulator extra
@@ -198,7 +198,7 @@ def _meta_episode_picture(policy, path: Path, label: str) -> Drawn:
 
 def _belief_picture(policy, path: Path, label: str, task_seed: int) -> Drawn:
     try:
-        from mamba_rl.viz.rooms_belief import draw_policy_belief
+        from mamba_rl.viz.rooms_belief import draw_policy_belief  # JAX: only when pictures are drawn
 
         title = f"{label}, task seed {task_seed}"
         return draw_policy_belief(policy, path, task_seed, title), title

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import gymnasium
+import imageio.v3 as iio
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -188,8 +189,6 @@ def draw_episode_picture(episode: dict[str, Any], path: str | Path) -> Path:
 def write_gif(frames: np.ndarray, path: str | Path, max_frames: int = 300, scale: int = 2) -> Path:
     """Save frames uint8[n, H, W, C] as a looping GIF at ``path``, GIF_FRAMES_PER_SECOND frames a second: every
     k-th frame so that at most ``max_frames`` remain, each pixel drawn ``scale`` x ``scale``."""
-    import imageio.v3 as iio
-
     frames = np.asarray(frames, np.uint8)
     stride = max(1, int(np.ceil(len(frames) / max_frames)))
     frames = frames[::stride].repeat(scale, axis=1).repeat(scale, axis=2)  # [n', H * scale, W * scale, C]

@@ -21,12 +21,14 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import matplotlib
 import numpy as np
 
 from mamba_rl.dreamer.dists import twohot_bins, twohot_mean
 from mamba_rl.dreamer.rssm import LatentState, features
 from mamba_rl.envs.meta import MetaEpisodeFn
 from mamba_rl.envs.families.rooms.env import MOVES, ROOM_SIZE, Rooms, goal_cells, is_floor, map_width
+from mamba_rl.envs.registry import make_functional
 
 STAY = 0
 
@@ -164,10 +166,8 @@ def trace_belief(policy, num_rooms: int, sub_episode_length: int, num_sub_episod
 def plot_belief(trace: BeliefTrace, path: str | Path, title: str = "") -> Path:
     """The reward maps (green: a predicted goal, red: the step penalty; goals outlined, the path so far in blue)
     and, below, the prediction at the agent's own cell against the reward it got."""
-    import matplotlib
-
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after use("Agg") (no display), only when a figure is drawn
 
     width = map_width(trace.num_rooms)
     count = len(trace.snapshot_steps)
@@ -209,8 +209,6 @@ def plot_belief(trace: BeliefTrace, path: str | Path, title: str = "") -> Path:
 
 def rooms_env(env_id: str, env_kwargs: dict | None = None) -> Rooms | None:
     """The Rooms-N env an id (with a run's env_kwargs) builds, or None for any other family."""
-    from mamba_rl.envs.registry import make_functional
-
     try:
         env = make_functional(env_id, **(env_kwargs or {}))
     except Exception:  # an unknown or non-functional id is simply not Rooms

@@ -8,6 +8,7 @@ from mamba_rl.envs.families.escape_room.env import DOOR_WIDTH, ROOM_RADIUS, Esca
 
 
 def draw_task(axes, env: EscapeRoom, task) -> None:
+    # a cycle: viz.trajectories imports envs, whose registry loads spec.py, which imports this module
     from mamba_rl.viz.trajectories import TASK_COLOUR, WALL_COLOUR
 
     angles = np.linspace(-np.pi, np.pi, 400)

@@ -107,8 +107,8 @@ def _load_gymnasium_humanoid(render_size: int):
     """(Gymnasium's HumanoidEnv, the mujoco module); a clear ImportError without the extra."""
     os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must be set before mujoco loads
     try:
-        import mujoco
-        from gymnasium.envs.mujoco.humanoid_v5 import HumanoidEnv
+        import mujoco  # the [mujoco] extra
+        from gymnasium.envs.mujoco.humanoid_v5 import HumanoidEnv  # the [mujoco] extra
     except (ImportError, gymnasium.error.DependencyNotInstalled) as error:
         raise ImportError(f"HumanoidDir needs MuJoCo: {INSTALL_HINT}") from error
     humanoid = HumanoidEnv(

@@ -16,6 +16,9 @@ import gymnasium
 import numpy as np
 from matplotlib.figure import Figure
 
+from mamba_rl.envs.families.humanoid_dir.env import HumanoidDir
+from mamba_rl.envs.families.humanoid_dir.policy import HumanoidReferencePolicy
+from mamba_rl.envs.meta import MetaEpisode
 from mamba_rl.viz.trajectories import TASK_COLOUR, draw_sub_episode_path
 
 _INSET_SIZE = 128  # pixels of the rendered frame
@@ -41,10 +44,6 @@ class _RecordCentreOfMass(gymnasium.Wrapper):
 
 def run_meta_episode(seed: int) -> dict[str, Any]:
     """The scripted policy's meta-episode on the held-out task drawn from ``np.random.default_rng(seed)``."""
-    from mamba_rl.envs.families.humanoid_dir.env import HumanoidDir
-    from mamba_rl.envs.families.humanoid_dir.policy import HumanoidReferencePolicy
-    from mamba_rl.envs.meta import MetaEpisode
-
     humanoid = HumanoidDir(render_size=_INSET_SIZE)
     recorder = _RecordCentreOfMass(humanoid)
     env = MetaEpisode(recorder)

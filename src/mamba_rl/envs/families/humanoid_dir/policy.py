@@ -35,7 +35,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mamba_rl.envs.families.humanoid_dir.env import FRAME_SKIP, humanoid_model_path
+from mamba_rl.envs.families.humanoid_dir.env import FRAME_SKIP, HumanoidDir, humanoid_model_path
+from mamba_rl.envs.meta import MetaEpisode
+from mamba_rl.envs.scripted import scripted_returns
 
 KNEE_BEND = 0.2  # radians
 HIP_FLEX = KNEE_BEND / 2
@@ -59,7 +61,7 @@ class StandingController(NamedTuple):
 @functools.lru_cache(maxsize=1)
 def _newton_humanoid_model():
     """(Gymnasium's humanoid.xml as an MjModel with the Newton solver at a tight tolerance, the mujoco module)."""
-    import mujoco
+    import mujoco  # the [mujoco] extra
 
     model = mujoco.MjModel.from_xml_path(humanoid_model_path())  # the env's model file
     model.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
@@ -70,7 +72,7 @@ def _newton_humanoid_model():
 
 def standing_pose(model, mujoco) -> tuple[np.ndarray, np.ndarray]:
     """(qpos f64[24], ctrl f64[17]): knees bent, the torso height and pitch solved for a static stand."""
-    import scipy.optimize
+    import scipy.optimize  # ~0.4 s to import: only when the standing pose is solved
 
     data = mujoco.MjData(model)
     bent = model.qpos0.copy()
@@ -153,7 +155,7 @@ def linearize(model, mujoco, qpos, ctrl) -> tuple[np.ndarray, np.ndarray, np.nda
 
 def lqr_gain(a: np.ndarray, b: np.ndarray, balance_jacobian: np.ndarray) -> np.ndarray:
     """f64[17, 46]: the discrete-time LQR gain; the x, y position (uncontrollable, unobserved) gets 0."""
-    import scipy.linalg
+    import scipy.linalg  # ~0.2 s to import: only when the gain is solved
 
     nv = a.shape[0] // 2
     cost = np.zeros_like(a)
@@ -211,10 +213,6 @@ def reference_policy_returns(num_tasks: int = 20, seed: int = 12345) -> tuple[np
 
     ``steps`` counts the steps of each sub-episode (200 unless the humanoid fell).
     """
-    from mamba_rl.envs.families.humanoid_dir.env import HumanoidDir
-    from mamba_rl.envs.meta import MetaEpisode
-    from mamba_rl.envs.scripted import scripted_returns
-
     env = MetaEpisode(HumanoidDir())
     try:
         return scripted_returns(env, HumanoidReferencePolicy(), num_tasks, seed)

@@ -164,10 +164,10 @@ def _process_stdout_silenced():
 def _load_simulator():
     """(pybullet module, panda-gym's PyBullet, a low-poly Panda subclass); a clear ImportError without the extra."""
     try:
-        import pybullet
-        import pybullet_data
-        from panda_gym.envs.robots.panda import Panda
-        from panda_gym.pybullet import PyBullet
+        import pybullet  # the [panda] extra
+        import pybullet_data  # the [panda] extra
+        from panda_gym.envs.robots.panda import Panda  # the [panda] extra
+        from panda_gym.pybullet import PyBullet  # the [panda] extra
     except ImportError as error:
         raise ImportError(f"PandaReacher needs panda-gym and pybullet: {INSTALL_HINT}") from error
 

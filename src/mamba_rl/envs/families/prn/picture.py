@@ -9,8 +9,9 @@ from mamba_rl.envs.families.prn.env import PointRobotNavigation
 
 
 def draw_task(axes, env: PointRobotNavigation, task) -> None:
-    from matplotlib.patches import Circle
+    from matplotlib.patches import Circle  # matplotlib only when a task is drawn (the registry loads this module)
 
+    # a cycle: viz.trajectories imports envs, whose registry loads spec.py, which imports this module
     from mamba_rl.viz.trajectories import TASK_COLOUR
 
     angles = np.linspace(0.0, np.pi, 200)

@@ -91,8 +91,8 @@ def dm_control_available() -> bool:
 def _load_reacher_physics():
     """(dm_control reacher Physics, the mujoco module); a clear ImportError without the extra."""
     try:
-        import mujoco
-        from dm_control.suite import reacher
+        import mujoco  # the [mujoco] extra
+        from dm_control.suite import reacher  # the [mujoco] extra
     except ImportError as error:
         raise ImportError(f"ReacherN needs dm_control and mujoco: {INSTALL_HINT}") from error
     return reacher.Physics.from_xml_string(*reacher.get_model_and_assets()), mujoco
@@ -135,7 +135,7 @@ class TopCamera:
         self._camera_id = physics.model.name2id("fixed", "camera")
 
     def _open(self):
-        import mujoco
+        import mujoco  # the [mujoco] extra
 
         model = self.physics.model.ptr  # the raw mujoco.MjModel under dm_control's wrapper
         settings = self.settings

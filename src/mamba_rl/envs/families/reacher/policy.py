@@ -32,7 +32,10 @@ from mamba_rl.envs.families.reacher.env import (
     GOAL_RADIUS,
     START_JOINT_ANGLES,
     UPPER_ARM_LENGTH,
+    ReacherN,
 )
+from mamba_rl.envs.meta import MetaEpisode
+from mamba_rl.envs.scripted import scripted_returns
 
 TIMESTEP = 0.02  # seconds per env step (reacher.xml)
 MIN_REACH = 0.045  # just beyond the fingertip's closest approach to the shoulder (wrist limit 160 degrees)
@@ -182,10 +185,6 @@ class ReacherReferencePolicy:
 
 def reference_policy_returns(num_goals: int, num_tasks: int = 20, seed: int = 12345) -> np.ndarray:
     """f64[num_tasks, K]: per-sub-episode returns of the policy on held-out tasks drawn from ``seed``."""
-    from mamba_rl.envs.meta import MetaEpisode
-    from mamba_rl.envs.families.reacher.env import ReacherN
-    from mamba_rl.envs.scripted import scripted_returns
-
     env = MetaEpisode(ReacherN(num_goals))
     returns, _ = scripted_returns(env, ReacherReferencePolicy(num_goals, env.sub_episode_length), num_tasks, seed)
     return returns

@@ -12,8 +12,9 @@ PATH_SPREAD = 0.12  # cells between the sub-episodes' paths, so that a path retr
 
 
 def draw_task(axes, env: Rooms, task) -> None:
-    from matplotlib.patches import Rectangle
+    from matplotlib.patches import Rectangle  # matplotlib only when a task is drawn (the registry loads this module)
 
+    # a cycle: viz.trajectories imports envs, whose registry loads spec.py, which imports this module
     from mamba_rl.viz.trajectories import TASK_COLOUR
 
     floor = np.array([[bool(is_floor(np.array([x, y]), env.num_rooms)) for x in range(env.width)]
