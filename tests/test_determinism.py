@@ -1,4 +1,4 @@
-"""The same seed and config twice on CPU give the same metrics.jsonl, row for row (README, "Determinism")."""
+"""The same seed and config twice on CPU give the same metrics.jsonl, row for row (docs/mamba.md, "Determinism and exact resume")."""
 
 import pytest
 

@@ -101,3 +101,18 @@ def test_only_the_registry_tells_agents_apart_by_name():
     found = [f"{name}: {line.strip()}" for name, path in MODULES.items() if name != "mamba_rl.runs.agents"
              for line in path.read_text().splitlines() if comparisons.search(line)]
     assert found == []
+
+
+def test_every_import_inside_a_function_says_why():
+    """An import inside a function (an optional extra, start-up time) carries a comment on its line or above it."""
+    silent = []
+    for name, path in MODULES.items():
+        lines = path.read_text().splitlines()
+        for function in ast.walk(ast.parse(path.read_text())):
+            if isinstance(function, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                for node in ast.walk(function):
+                    if isinstance(node, (ast.Import, ast.ImportFrom)):
+                        own = lines[node.lineno - 1:node.end_lineno]
+                        if not any("#" in line for line in own) and not lines[node.lineno - 2].strip().startswith("#"):
+                            silent.append(f"{name}:{node.lineno}: {own[0].strip()}")
+    assert sorted(set(silent)) == []

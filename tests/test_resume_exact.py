@@ -1,5 +1,5 @@
 """A MAMBA run stopped at a checkpoint and resumed gives the same metrics.jsonl, bit for bit on CPU, as the run
-never stopped (README, "Determinism"): agent state, replay and its sampling stream, the envs' meta-episodes under
+never stopped (docs/mamba.md, "Determinism and exact resume"): agent state, replay and its sampling stream, the envs' meta-episodes under
 way and their task stream, the policy's key and recurrent state, counters, logging windows and clocks."""
 
 from __future__ import annotations

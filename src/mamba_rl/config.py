@@ -10,6 +10,7 @@ validates the result. `load_config_file` reads overrides from a JSON or YAML fil
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
 import math
 from dataclasses import dataclass, field
@@ -272,8 +273,6 @@ def parse_overrides(pairs: list[str]) -> dict[str, Any]:
 
 
 def unknown_field_message(key: str) -> str:
-    import difflib
-
     close = difflib.get_close_matches(key, FIELDS, n=3)
     hint = f" Did you mean {', '.join(close)}?" if close else ""
     return f"unknown config field {key!r}.{hint} Known fields: {', '.join(sorted(FIELDS))}"
@@ -440,7 +439,7 @@ def load_config_file(path: str | Path) -> dict[str, Any]:
 
 
 def _load_yaml(text: str) -> Any:
-    import yaml
+    import yaml  # only for a --config file written in YAML (start-up time)
 
     try:
         return yaml.safe_load(text)

@@ -53,7 +53,7 @@ class FamilySpec:
         ``baselines.run.BASELINE_ENV_DEFAULTS``), e.g. "Rooms" for every Rooms-N.
     title: how pictures and messages name the family, e.g. "Rooms-N".
     training_defaults: the run config's settings for this family, applied over the defaults and under the preset
-        (the reference implementation's per-environment config, README "Configuration").
+        (the reference implementation's per-environment config, docs/mamba.md, "Presets").
     scripted: functional families: the scripted reference policy and how to draw it.
     picture: Gymnasium-only families: "module:function" ``draw(env_id, seed, path) -> dict`` of the scripted policy's
         meta-episode (``{"path", "seed", "return", "sub_episode_returns"}``).

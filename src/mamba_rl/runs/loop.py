@@ -34,6 +34,7 @@ from mamba_rl.logger import RunLogger, cut_metrics
 from mamba_rl.run_lock import RunLock
 from mamba_rl.run_setup import read_run_config
 from mamba_rl.runs.agents import agent_of
+from mamba_rl.runs.compile_cache import use_persistent_cache
 from mamba_rl.runs.directory import (check_run_dir, requested_steps, resumed_config, seed_run_dirs,
                                      start_over_if_unstarted)
 from mamba_rl.runs.display import Display
@@ -161,6 +162,7 @@ class RunLoop:
         self.runs, self.progress = runs, progress
         self._stop = StopSignals()  # installed while `train` runs; one for all runs: a signal stops them together
         self.learner: Any = None
+        use_persistent_cache()  # a resume on this machine finds its update compiled
         try:
             agent = agent_of(runs[0].config.agent)
             self.learner = agent.build_learner([r.config for r in runs], [r.run_dir for r in runs],

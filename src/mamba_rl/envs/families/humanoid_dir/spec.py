@@ -20,7 +20,7 @@ SPEC = FamilySpec(
                listing=dict(observation_space=str(humanoid_observation_space()),
                             action_space=str(humanoid_action_space()), T=SUB_EPISODE_LENGTH, K=NUM_SUB_EPISODES)),),
     entry_point="mamba_rl.envs.families.humanoid_dir.env:HumanoidDir",
-    # The reference gives no Humanoid-Dir train ratio; Reacher's is used (README, deviations). The world-model
+    # The reference gives no Humanoid-Dir train ratio; Reacher's is used (docs/mamba.md, deviations). The world-model
     # horizon grows from 50 over 7.5M real env steps (the reference's 15e6 of its doubled counter).
     training_defaults=dict(train_ratio=0.03, encoder_layers=2, wm_horizon_steps=7_500_000,
                            model_lr=2e-4, actor_lr=6e-5, critic_lr=6e-5),

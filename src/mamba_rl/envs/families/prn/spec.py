@@ -11,7 +11,7 @@ SPEC = FamilySpec(
     description=PointRobotNavigation.description,
     ids=(EnvId("mamba_rl/PRN-v0", "PRN"),),
     make=PointRobotNavigation,
-    # The reference's PRN config (README, "What MAMBA is here"): no horizon schedule (its initial world-model
+    # The reference's PRN config (docs/mamba.md, "From the reference code"): no horizon schedule (its initial world-model
     # horizon is the whole meta-episode).
     training_defaults=dict(train_ratio=0.01, imag_horizon=2, encoder_layers=4, wm_horizon_steps=0),
     scripted=ScriptedPicture(prn_reference_policy, prn_reference_policy_init, picture.no_extra_kwargs,
