@@ -184,3 +184,19 @@ def test_hyperx_preset_trains_resumes_and_anneals_over_the_budget(tmp_path, caps
     assert all(r["train/rnd_bonus"] > 0 and r["train/vae_bonus"] > 0 and r["train/rnd_loss"] > 0 for r in train_rows)
     final = json.loads((run / "eval_final.json").read_text())
     assert final["env_steps"] == 4800 and final["episodes"] == 10
+
+
+def test_a_baseline_budget_between_iterations_says_where_it_ends(tmp_path):
+    from types import SimpleNamespace
+
+    from mamba_rl.baselines.learner import BaselineLearner
+
+    config = make_config("rl2", "PRN", {"steps": 2000, "baseline": {"num_tasks": 8, "num_minibatches": 4}})
+    learner = BaselineLearner(config, tmp_path, resuming=False)
+    messages = []
+    try:
+        learner.start(SimpleNamespace(message=messages.append), lambda: None)
+        assert learner.planned_steps == 2400  # whole iterations of 8 tasks x 300 steps
+    finally:
+        learner.close()
+    assert messages == ["--steps 2,000 = 1 iteration of 2,400 env steps: runs 2,400"]

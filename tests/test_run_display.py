@@ -31,7 +31,8 @@ class FakeClock:
 
 def fake_trainer(steps: int = 10_000) -> SimpleNamespace:
     config = SimpleNamespace(steps=steps, env_id="PRN", preset="mamba")
-    return SimpleNamespace(config=config, env_steps=0, updates=0, last_eval=None, recent_return=None)
+    return SimpleNamespace(config=config, planned_steps=steps, env_steps=0, updates=0, last_eval=None,
+                           recent_return=None)
 
 
 @pytest.fixture

@@ -66,6 +66,11 @@ class BaselineLearner:
         return max(1, math.ceil(self.config.steps / self.agent.steps_per_iteration))
 
     @property
+    def planned_steps(self) -> int:
+        """The env steps the run ends at: whole iterations, the first at or past config.steps."""
+        return self.target_iterations * self.agent.steps_per_iteration
+
+    @property
     def finished(self) -> bool:
         return self.iterations >= self.target_iterations
 
@@ -99,6 +104,10 @@ class BaselineLearner:
     # ----- training -----
     def start(self, display, check_stop) -> None:
         self.display, self.check_stop = display, check_stop
+        if self.planned_steps != self.config.steps:
+            count = self.target_iterations
+            display.message(f"--steps {self.config.steps:,} = {count:,} iteration{'s' * (count > 1)} of "
+                            f"{self.agent.steps_per_iteration:,} env steps: runs {self.planned_steps:,}")
 
     def catch_up(self) -> Rows:
         return []

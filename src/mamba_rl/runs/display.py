@@ -21,8 +21,8 @@ class Display:
     return, steps/s, elapsed, ETA), else one-line summaries every LINE_EVERY_S seconds and after each evaluation;
     and a message while something compiles.
 
-    `trainer` is what it reads: `config` (steps, env_id, preset), `env_steps`, `updates`, `last_eval`,
-    `recent_return`. The ETA is the remaining env steps over the speed measured since the first update finished,
+    `trainer` is what it reads: `config` (env_id, preset), `planned_steps` (where the run ends), `env_steps`,
+    `updates`, `last_eval`, `recent_return`. The ETA is the remaining env steps over the speed measured since the first update finished,
     compile time left out: before that (the random prefill is fast, the first compile slow) the speed says nothing
     about the rest. progress: True (bar on a terminal, lines otherwise), "lines", or False (nothing)."""
 
@@ -60,11 +60,11 @@ class Display:
                 TextColumn("ret {task.fields[ret]:>7}"), TextColumn("{task.fields[sps]:>6} st/s"),
                 TimeElapsedColumn(), TextColumn("eta {task.fields[eta]}"))
             self._progress.__enter__()
-            self._task = self._progress.add_task("train", total=t.config.steps, completed=t.env_steps,
+            self._task = self._progress.add_task("train", total=t.planned_steps, completed=t.env_steps,
                                                  phase=self._phase, updates=t.updates, eval="-", ret="-", sps="-",
                                                  eta="-")
         else:
-            print(f"training {t.config.env_id} ({t.config.preset}) to {t.config.steps:,} env steps", flush=True)
+            print(f"training {t.config.env_id} ({t.config.preset}) to {t.planned_steps:,} env steps", flush=True)
         return self
 
     def message(self, text: str) -> None:
@@ -102,7 +102,7 @@ class Display:
 
     def eta(self) -> float | None:
         speed = self.speed()
-        remaining = max(self.trainer.config.steps - self.trainer.env_steps, 0)
+        remaining = max(self.trainer.planned_steps - self.trainer.env_steps, 0)
         return remaining / speed if speed else None
 
     def refresh(self, force: bool = False) -> None:
@@ -123,7 +123,7 @@ class Display:
         speed = self.speed() or (t.env_steps - self._s0) / max(now - self._t0, 1e-9)
         eta = self.eta()
         ret = t.recent_return
-        self._progress.update(self._task, completed=min(t.env_steps, t.config.steps), phase=self._phase,
+        self._progress.update(self._task, completed=min(t.env_steps, t.planned_steps), phase=self._phase,
                               updates=t.updates, sps=f"{speed:,.0f}", eta="-" if eta is None else clock_text(eta),
                               eval="-" if t.last_eval is None else f"{t.last_eval:.1f}",
                               ret="-" if ret is None else f"{ret:.1f}")
@@ -133,7 +133,7 @@ class Display:
         now = time.monotonic()
         speed = self.speed() or (t.env_steps - self._s0) / max(now - self._t0, 1e-9)
         eta, ret = self.eta(), t.recent_return
-        return (f"steps {t.env_steps:,}/{t.config.steps:,} | updates {t.updates:,} | {speed:,.0f} steps/s | "
+        return (f"steps {t.env_steps:,}/{t.planned_steps:,} | updates {t.updates:,} | {speed:,.0f} steps/s | "
                 f"train return {'-' if ret is None else f'{ret:.1f}'} | "
                 f"eval {'-' if t.last_eval is None else f'{t.last_eval:.1f}'} | {self._phase} | "
                 f"elapsed {clock_text(now - self._t0)} | eta {'-' if eta is None else clock_text(eta)}")

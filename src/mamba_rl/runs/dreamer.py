@@ -200,6 +200,10 @@ class DreamerLearner:
 
     # ----- what the loop reads -----
     @property
+    def planned_steps(self) -> int:
+        return self.config.steps  # the N envs step together: it ends less than N steps past it
+
+    @property
     def finished(self) -> bool:
         return self.env_steps >= self.config.steps
 

@@ -7,6 +7,7 @@ signals, evaluations, the display. A learner provides:
     members                   the runs it trains, each a member (a single-run learner is its own only member)
     evaluates_at_start        evaluate the untrained policy at step 0 of a fresh run (the baselines' curves do)
     env_steps, updates        the slowest member's counters (what the display shows)
+    planned_steps             the env steps the run ends at (config.steps, or whole iterations past it)
     start(display, check_stop)  before the first step; `check_stop()` raises at a safe point once a stop came
     catch_up() -> Rows        what a resumed run still owed at its checkpoint (updates between a step and its jobs)
     advance(until) -> Rows    train until a member's env steps reach until[member], a metrics row is due, or

@@ -217,6 +217,10 @@ class RunLoop:
         return self.learner.env_steps
 
     @property
+    def planned_steps(self) -> int:
+        return self.learner.planned_steps
+
+    @property
     def updates(self) -> int:
         return self.learner.updates
 

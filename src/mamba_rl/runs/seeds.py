@@ -100,6 +100,10 @@ class SeedsLearner:
 
     # ----- what the display reads -----
     @property
+    def planned_steps(self) -> int:
+        return self.learners[0].planned_steps
+
+    @property
     def env_steps(self) -> int:
         return min(learner.env_steps for learner in self.learners)
 
