@@ -34,6 +34,7 @@ CASES: list[tuple[str, str]] = [
     ("a seed twice in --seeds", "mamba-rl train --seeds 0,0 --logdir runs/new"),
     ("an unknown preset", "mamba-rl train --preset mambo --logdir runs/new"),
     ("an unknown environment id", "mamba-rl train --env NoSuchEnv-v9 --logdir runs/new"),
+    ("a misspelt environment id", "mamba-rl train --env PNR --logdir runs/new"),
     ("an environment module that is not there", "mamba-rl train --env no_such_module:Env-v0 --logdir runs/new"),
     ("an own env that says no sub-episode length (and has no TimeLimit)",
      "mamba-rl train --env bad_input_env:BadInputNoLengths-v0 --logdir runs/own"),

@@ -246,3 +246,15 @@ def test_registry_aliases_kwargs_and_listing():
     (row,) = [r for r in list_envs() if r["id"] == "mamba_rl/PRN-v0"]
     assert row["alias"] == "PRN" and (row["T"], row["K"]) == (100, 3) and row["description"]
     assert "Box" in row["observation_space"] and "Box" in row["action_space"]
+
+
+def test_an_id_in_another_case_names_its_env_and_a_near_miss_is_suggested():
+    from mamba_rl.envs.registry import canonical_id, make_functional
+
+    assert canonical_id("prn") == canonical_id("PRN") == "mamba_rl/PRN-v0"
+    assert canonical_id("rooms-3") == "mamba_rl/Rooms3-v0"
+    with pytest.raises(ValueError, match=r"unknown environment id 'PNR'\. Did you mean PRN\?") as error:
+        make_functional("PNR")
+    assert len(str(error.value)) < 700  # the aliases, not every id twice
+    with pytest.raises(ValueError, match=r"'NoSuchEnv-v9'\. Known: PRN, "):
+        make_functional("NoSuchEnv-v9")

@@ -18,6 +18,7 @@ constructor when it accepts them.
 
 from __future__ import annotations
 
+import difflib
 import functools
 import importlib
 import inspect
@@ -78,19 +79,28 @@ def alias_of(gym_id: str) -> str:
 
 
 def canonical_id(env_id: str) -> str:
-    """The Gymnasium id of an alias (e.g. 'PRN' -> 'mamba_rl/PRN-v0'); any other id unchanged."""
+    """The Gymnasium id of an alias (e.g. 'PRN' -> 'mamba_rl/PRN-v0'), also of one spelled in another case where
+    that names one id ('prn'); any other id unchanged."""
     if env_id not in _ALIASES and env_id not in _FUNCTIONAL and env_id not in _GYMNASIUM_ONLY:
         _register_families()  # a family folder added since
-    return _ALIASES.get(env_id, env_id)
+    if env_id in _ALIASES or env_id in _FUNCTIONAL or env_id in _GYMNASIUM_ONLY or env_id in gymnasium.registry:
+        return _ALIASES.get(env_id, env_id)
+    same_but_case = {gym_id for name, gym_id in _own_ids().items() if name.lower() == env_id.lower()}
+    return same_but_case.pop() if len(same_but_case) == 1 else env_id
+
+
+def _own_ids() -> dict[str, str]:
+    """Every alias and Gymnasium id of the project's environments -> its Gymnasium id."""
+    return {**_ALIASES, **{gym_id: gym_id for gym_id in (*_FUNCTIONAL, *_GYMNASIUM_ONLY)}}
 
 
 def _known_ids_message(env_id: str) -> str:
-    ours = ", ".join(
-        [f"{entry.gym_id} (alias {entry.alias})" for entry in _FUNCTIONAL.values()]
-        + [f"{row['id']} (alias {row['alias']})" for row in _GYMNASIUM_ONLY.values()]
-    )
+    by_lower = {name.lower(): name for name in _own_ids()}
+    close = [by_lower[name] for name in difflib.get_close_matches(env_id.lower(), by_lower, n=3, cutoff=0.6)]
+    suggestion = f" Did you mean {' or '.join(close)}?" if close else ""
     return (
-        f"unknown environment id {env_id!r}. Known ids: {ours}. Any registered Gymnasium id whose env "
+        f"unknown environment id {env_id!r}.{suggestion} Known: {', '.join(_ALIASES)} (each also as its "
+        "Gymnasium id, e.g. mamba_rl/PRN-v0; `mamba-rl envs` lists them). Any registered Gymnasium id whose env "
         "implements the MetaEnv protocol (sample_task(rng), set_task(task)) also works: register it with "
         "gymnasium.register(...) (or pass 'your_module:YourEnv-v0') first."
     )
