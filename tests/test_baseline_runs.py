@@ -41,6 +41,9 @@ def test_bad_baseline_settings_are_refused_by_name():
         baseline_config(make_config("rl2", "PRN", {"baseline": {"learning_rate": 1e-3}}))
     with pytest.raises(ConfigError, match="agent=dreamer"):
         agent_of("dreamer").check_fields(make_config("mamba", "PRN", {"baseline": {"lr": 1e-3}}))
+    with pytest.raises(ConfigError, match=r"deter is not read by agent=rl2 \(preset 'rl2'\): it reads the run "):
+        agent_of("rl2").check_fields(make_config("rl2", "PRN", {"deter": 64}), given=["deter"])
+    agent_of("rl2").check_fields(make_config("rl2", "PRN"), given=["eval_tasks", "baseline.lr", "env_kwargs.x"])
     with pytest.raises(ConfigError, match="num_minibatches"):
         build_baseline(make_config("rl2", "PRN", {"baseline": {"num_tasks": 10}}))
     with pytest.raises(ConfigError, match="image observations; the model-free baselines' policies read vectors"):

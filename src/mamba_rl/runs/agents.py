@@ -8,9 +8,9 @@ from __future__ import annotations
 import importlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
-from mamba_rl.config import Config, ConfigError
+from mamba_rl.config import FIELDS, Config, ConfigError
 
 
 @dataclass(frozen=True)
@@ -22,17 +22,29 @@ class Agent:
     seeds_learner: str | None = None  # Learner(configs, run_dirs, resumings): seeds trained together in lockstep
     hyperparameters: str | None = None  # describe(config) -> text: the agent's own hyperparameters (`baseline.*`)
     reads_baseline: bool = False  # whether `config.baseline` sets this agent's hyperparameters
+    reads_only: tuple[str, ...] | None = None  # the config fields this agent reads (None: all of them)
 
     @staticmethod
     def resolve(spec: str) -> Any:
         module, name = spec.split(":")
         return getattr(importlib.import_module(module), name)
 
-    def check_fields(self, config: Config) -> None:
-        """ConfigError where the config sets fields this agent does not read."""
+    def check_fields(self, config: Config, given: Iterable[str] = ()) -> None:
+        """ConfigError where the config sets fields this agent does not read: `baseline.*` for an agent without
+        them, or one of the `given` field names (what the user set, as --set / --config give them) outside
+        `reads_only`."""
         if config.baseline and not self.reads_baseline:
             raise ConfigError(f"baseline.* sets a model-free baseline's hyperparameters, but agent={self.name} "
                               f"(preset {config.preset!r}); use --preset rl2, varibad, varibad-local or hyperx")
+        if self.reads_only is None:
+            return
+        for name in given:
+            field = name.split(".")[0]
+            if field in FIELDS and field not in self.reads_only:
+                raise ConfigError(
+                    f"{field} is not read by agent={self.name} (preset {config.preset!r}): it reads the run fields "
+                    f"({', '.join(self.reads_only)}) and its own hyperparameters as baseline.NAME=VALUE "
+                    f"(`mamba-rl train --preset {config.preset} --help-config` lists them)")
 
     def build_learner(self, configs: list[Config], run_dirs: list[Path], resumings: list[bool]) -> Any:
         """The learner of these runs: one run's, or (several) the seeds-together learner's."""
@@ -54,10 +66,16 @@ class Agent:
         return None if self.hyperparameters is None else self.resolve(self.hyperparameters)(config)
 
 
+# What a model-free baseline reads of a Config: the run (env, seed, budget, evaluation, checkpoints, logging), and
+# its own hyperparameters in `baseline`.
+RUN_FIELDS = ("agent", "preset", "env_id", "env_kwargs", "seed", "steps", "eval_every", "eval_tasks",
+              "checkpoint_every", "log_every", "tensorboard", "wandb", "baseline")
+
 _BASELINE = dict(learner="mamba_rl.baselines.learner:BaselineLearner",
                  checkpoint_loader="mamba_rl.baselines.run:load_baseline_checkpoint",
                  timing="mamba_rl.baselines.run:measure_iteration",
-                 hyperparameters="mamba_rl.baselines.run:describe_baseline", reads_baseline=True)
+                 hyperparameters="mamba_rl.baselines.run:describe_baseline", reads_baseline=True,
+                 reads_only=RUN_FIELDS)
 
 AGENTS: dict[str, Agent] = {
     "dreamer": Agent("dreamer", learner="mamba_rl.runs.dreamer:DreamerLearner",
