@@ -150,3 +150,28 @@ def test_training_episode_return_is_logged_to_metrics_and_tensorboard(tmp_path, 
     assert [s.value for s in scalars] == pytest.approx([r["train/episode_return"] for r in logged], abs=1e-5)
     out = capsys.readouterr().out  # not a terminal: one-line summaries, the last at the end
     assert "compiling the update" in out and "steps 120/120 | updates" in out
+
+
+@pytest.mark.parametrize("width", [80, 100, 120, 140])
+def test_the_bar_reads_whole_at_every_terminal_width(width, clock):
+    import io
+    import re
+
+    from rich.console import Console
+
+    screen = io.StringIO()
+    console = Console(file=screen, width=width, force_terminal=True, color_system=None)
+    trainer = fake_trainer(500_000)
+    with Display(trainer, True, console=console) as display:
+        display.compiling(first=True, batch_length=301)
+        display.compiled(60.0)
+        trainer.updates, trainer.env_steps = 1, 250_000
+        display.refresh(force=True)
+        clock.now += 100.0
+        trainer.updates, trainer.env_steps, trainer.last_eval, trainer.recent_return = 2_000, 500_000, 158.1, 159.2
+        display.status("final evaluation")
+    text = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", screen.getvalue())  # cursor moves
+    last = [line for line in text.replace("\r", "\n").splitlines() if "st" in line][-1]
+    assert len(last) <= width and "…" not in last, last
+    assert "500,000/500,000 st" in last and "eval   158.1" in last and "ret   159.2" in last and "eta" in last
+    assert ("upd   2000" in last) == (width >= 100)

@@ -16,6 +16,26 @@ def clock_text(seconds: float) -> str:
     return f"{hours}:{rest // 60:02d}:{rest % 60:02d}" if hours else f"{rest // 60}:{rest % 60:02d}"
 
 
+def bar_columns(width: int) -> list:
+    """The progress bar's columns for a terminal `width` characters wide: steps, last evaluation, training return
+    and ETA always (~72 characters), then the bar and the update count from 100, speed and elapsed time from 120,
+    wider phase and bar from 135."""
+    from rich.progress import BarColumn, TextColumn, TimeElapsedColumn  # only on a terminal (start-up time)
+
+    phase = 16 if width >= 135 else 12
+    columns = [TextColumn(f"[bold]{{task.fields[phase]:<{phase}.{phase}}}")]
+    if width >= 100:
+        columns.append(BarColumn(bar_width=20 if width >= 135 else 10))
+    columns.append(TextColumn("{task.completed:>9,.0f}/{task.total:,.0f} st"))
+    if width >= 100:
+        columns.append(TextColumn("upd {task.fields[updates]:>6}"))
+    columns += [TextColumn("eval {task.fields[eval]:>7}"), TextColumn("ret {task.fields[ret]:>7}")]
+    if width >= 120:
+        columns += [TextColumn("{task.fields[sps]:>6} st/s"), TimeElapsedColumn()]
+    columns.append(TextColumn("eta {task.fields[eta]}"))
+    return columns
+
+
 class Display:
     """A rich progress bar on a terminal (phase, env steps, updates, last eval return, training meta-episode
     return, steps/s, elapsed, ETA), else one-line summaries every LINE_EVERY_S seconds and after each evaluation;
@@ -26,14 +46,17 @@ class Display:
     compile time left out: before that (the random prefill is fast, the first compile slow) the speed says nothing
     about the rest. progress: True (bar on a terminal, lines otherwise), "lines", or False (nothing)."""
 
-    def __init__(self, trainer: Any, progress: bool | str = True):
+    def __init__(self, trainer: Any, progress: bool | str = True, console: Any = None):
+        """console: a rich Console to draw the bar on (a terminal of its own width); None: stdout."""
         self.trainer = trainer
         if isinstance(progress, str) and progress != "lines":
             raise ValueError(f"progress must be True, False or 'lines', got {progress!r}")
         if not progress:
             self.mode = "off"
         else:
-            self.mode = "bar" if progress != "lines" and sys.stdout.isatty() else "lines"
+            terminal = console.is_terminal if console is not None else sys.stdout.isatty()
+            self.mode = "bar" if progress != "lines" and terminal else "lines"
+        self._console = console
         self._progress = None
         self._task = None
         self._phase = "prefill"
@@ -51,14 +74,11 @@ class Display:
         self._t0, self._s0, self._u0 = time.monotonic(), t.env_steps, t.updates
         self._last_line = self._t0
         if self.mode == "bar":
-            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn  # only on a terminal
+            from rich import get_console  # only on a terminal (start-up time)
+            from rich.progress import Progress
 
-            self._progress = Progress(
-                TextColumn("[bold]{task.fields[phase]:<16}"), BarColumn(bar_width=20),
-                TextColumn("{task.completed:>9,.0f}/{task.total:,.0f} steps"),
-                TextColumn("upd {task.fields[updates]:>6}"), TextColumn("eval {task.fields[eval]:>7}"),
-                TextColumn("ret {task.fields[ret]:>7}"), TextColumn("{task.fields[sps]:>6} st/s"),
-                TimeElapsedColumn(), TextColumn("eta {task.fields[eta]}"))
+            console = self._console or get_console()
+            self._progress = Progress(*bar_columns(console.width), console=console)
             self._progress.__enter__()
             self._task = self._progress.add_task("train", total=t.planned_steps, completed=t.env_steps,
                                                  phase=self._phase, updates=t.updates, eval="-", ret="-", sps="-",
