@@ -102,6 +102,7 @@ def test_the_plan_lists_every_run_with_its_estimate(sequential_sweep):
     assert measured["sequence_length"] == 21  # 2 sub-episodes of 10 steps, plus the first observation
     printed = sequential_sweep["result"].stdout
     assert "PRN" in printed and "estimated" in printed and "2 of 2 runs to train" in printed
+    assert printed.index("2 of 2 runs to train") < printed.index("timing one update")  # the plan comes at once
 
 
 @pytest.mark.slow

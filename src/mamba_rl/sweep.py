@@ -322,30 +322,38 @@ def total_estimate(runs: list[PlannedRun]) -> float | None:
     return None if any(e is None for e in estimates) else float(sum(estimates))
 
 
-def print_plan(runs: list[PlannedRun], backend: str, workers: int, console) -> None:
+def print_plan(runs: list[PlannedRun], backend: str, console) -> None:
+    """The runs and their status, before anything is measured."""
     from rich.table import Table  # rich: the CLI starts without it
 
     table = Table(title=f"sweep: {len(runs)} runs, backend {backend}")
     for column in ("env", "preset", "seed"):
         table.add_column(column)
-    for column in ("steps", "from", "status", "estimate"):
+    for column in ("steps", "from", "status"):
         table.add_column(column, justify="right")
     for run in runs:
         table.add_row(run.env_id, run.preset, str(run.seed), f"{run.target_steps:,}", f"{run.env_steps:,}",
-                      run.status, format_duration(run.estimate_s) if run.to_do else "-")
+                      run.status)
     console.print(table)
-    to_do = [r for r in runs if r.to_do]
-    total = total_estimate(runs)
-    line = f"{len(to_do)} of {len(runs)} runs to train"
-    if to_do and total is not None:
-        line += f"; estimated {format_duration(total)} one run at a time"
-        if backend == "pool" and len(to_do) > 1:
-            line += f", about {format_duration(total / min(workers, len(to_do)))} with {workers} workers"
-        line += " (compilation, updates, collection, evaluations: docs/sweep.md)"
-    console.print(line)
+    console.print(f"{sum(r.to_do for r in runs)} of {len(runs)} runs to train")
     for run in runs:
         if run.status == "blocked":
             console.print(f"blocked: {run.name}: {run.reason}")
+
+
+def print_estimates(runs: list[PlannedRun], backend: str, workers: int, console) -> None:
+    """What each (env, preset) run to do should take here, and the whole sweep."""
+    to_do = [r for r in runs if r.to_do]
+    for env_id, preset in dict.fromkeys((r.env_id, r.preset) for r in to_do):
+        estimates = [r.estimate_s for r in to_do if (r.env_id, r.preset) == (env_id, preset)]
+        each = "no estimate" if None in estimates else " / ".join(dict.fromkeys(map(format_duration, estimates)))
+        console.print(f"  {env_id} / {preset}: {each} a run ({len(estimates)} to train)")
+    total = total_estimate(runs)
+    if to_do and total is not None:
+        line = f"estimated {format_duration(total)} one run at a time"
+        if backend == "pool" and len(to_do) > 1:
+            line += f", about {format_duration(total / min(workers, len(to_do)))} with {workers} workers"
+        console.print(line + " (compilation, updates, collection, evaluations: docs/sweep.md)")
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
@@ -674,8 +682,13 @@ def run_command(args: argparse.Namespace) -> int:
         except ImportError:
             print(f"error: {RAY_MISSING}", file=sys.stderr)
             return 2
-    timings = {} if args.no_estimate else estimate_runs(runs, console)
-    print_plan(runs, args.backend, args.workers, console)
+    print_plan(runs, args.backend, console)  # at once; the estimate below compiles and times updates
+    timings = {}
+    if to_do and not args.no_estimate:
+        console.print("estimating what the runs take here: a compilation and a few timed updates per environment "
+                      "and preset (--no-estimate skips it)")
+        timings = estimate_runs(runs, console)
+        print_estimates(runs, args.backend, args.workers, console)
     if args.dry_run:
         return 0
     out = Path(args.out).absolute()
