@@ -276,6 +276,13 @@ def test_sub_episode_sentence_when_the_second_does_not_beat_the_first(tmp_path):
         "Rooms-3: the 2nd sub-episode beats the 1st for mamba but not for dreamer-tune")
 
 
+def test_a_second_sub_episode_equal_to_the_first_as_printed_is_no_win(tmp_path):
+    tie = {("PRN", "mamba"): [[0.41, 0.43, 0.0]] * 2, ("PRN", "dreamer-tune"): [[0.4, 0.6, 0.0]] * 2}
+    sweep = load_sweep(write_sweep(tmp_path, tie))
+    sentence = sub_episode_sentence(sweep, "PRN")
+    assert "beats the 1st for dreamer-tune but not for mamba" in sentence and "mamba 0.4 vs 0.4 (0/2 seeds)" in sentence
+
+
 def test_seed_band_interpolates_onto_the_common_range():
     grid, mean, low, high = seed_band([(np.array([0.0, 10.0]), np.array([0.0, 10.0])),
                                        (np.array([0.0, 5.0, 20.0]), np.array([0.0, 20.0, 20.0]))], points=11)

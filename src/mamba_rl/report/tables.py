@@ -164,15 +164,21 @@ def _iqm_cell(strata, resamples: int, seed: int, digits: int) -> Cell:
                                                  f"{runs} runs"])
 
 
+SENTENCE_DIGITS = 1  # decimals of the sub-episode returns in the sentence
+
+
 def sub_episode_comparison(group: Group, checkpoint: str) -> dict | None:
-    """Mean over seeds of sub-episodes 1 and 2, whether 2 beats 1 (strictly), and in how many seeds; None when the
-    runs have fewer than two sub-episodes."""
+    """Mean over seeds of sub-episodes 1 and 2, whether 2 beats 1, and in how many seeds; None when the runs have
+    fewer than two sub-episodes. "Beats" is judged at the precision the sentence prints (one decimal): 0.43 against
+    0.41 reads 0.4 vs 0.4, a tie, not a win."""
     sub = group.sub_returns(checkpoint)
     if sub.shape[0] == 0 or sub.shape[1] < 2:
         return None
-    return {"first": float(sub[:, 0].mean()), "second": float(sub[:, 1].mean()),
-            "beats": bool(sub[:, 1].mean() > sub[:, 0].mean()), "seeds_beating": int((sub[:, 1] > sub[:, 0]).sum()),
-            "seeds": int(sub.shape[0])}
+    first, second = float(sub[:, 0].mean()), float(sub[:, 1].mean())
+    shown = np.round(sub[:, :2], SENTENCE_DIGITS)
+    return {"first": first, "second": second,
+            "beats": bool(round(second, SENTENCE_DIGITS) > round(first, SENTENCE_DIGITS)),
+            "seeds_beating": int((shown[:, 1] > shown[:, 0]).sum()), "seeds": int(sub.shape[0])}
 
 
 def sub_episode_sentence(sweep: Sweep, env: str, checkpoint: str | None = None) -> str:
@@ -189,7 +195,8 @@ def sub_episode_sentence(sweep: Sweep, env: str, checkpoint: str | None = None) 
 
     def detail(preset: str) -> str:
         c = results[preset]
-        return f"{preset} {c['second']:.1f} vs {c['first']:.1f} ({c['seeds_beating']}/{c['seeds']} seeds)"
+        return (f"{preset} {c['second']:.{SENTENCE_DIGITS}f} vs {c['first']:.{SENTENCE_DIGITS}f} "
+                f"({c['seeds_beating']}/{c['seeds']} seeds)")
 
     winners = [preset for preset, c in results.items() if c["beats"]]
     losers = [preset for preset, c in results.items() if not c["beats"]]
