@@ -14,7 +14,6 @@ import argparse
 import json
 import os
 import statistics
-import sys
 import time
 from pathlib import Path
 
@@ -25,8 +24,7 @@ from mamba_rl.baselines.host_path import collect_meta_episodes
 from mamba_rl.baselines.run import baseline_iterations, build_baseline
 from mamba_rl.config import make_config
 
-sys.path.insert(0, str(Path(__file__).parent))
-from throughput import cpu_name  # noqa: E402
+from throughput import cpu_name  # beside this file
 
 RESULTS = Path(__file__).parent / "results" / "baseline_host_throughput.json"
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -27,8 +26,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from mamba_rl.baselines import RL2Config, VariBADConfig, train_rl2, train_varibad  # noqa: E402
 from mamba_rl.config import Config  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).parent))
-from learning import scripted_returns  # noqa: E402
+from learning import scripted_returns  # noqa: E402  (beside this file)
 
 PAPER_PRN = {"rl2": 239.0, "varibad": 218.0}  # the MAMBA paper's Table 1 on PRN (10-15M frames)
 TARGET = 180.0  # within 20M env steps

@@ -14,7 +14,6 @@ import argparse
 import json
 import os
 import statistics
-import sys
 import time
 from pathlib import Path
 
@@ -25,8 +24,7 @@ from mamba_rl.baselines.varibad import VariBAD, VariBADConfig
 from mamba_rl.baselines.rollout import collect
 from mamba_rl.envs.families.prn.env import PointRobotNavigation
 
-sys.path.insert(0, str(Path(__file__).parent))
-from throughput import cpu_name  # noqa: E402
+from throughput import cpu_name  # beside this file
 
 RESULTS = Path(__file__).parent / "results" / "rl2_throughput.json"
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib.util
 import io
 import json
 import os
@@ -405,9 +406,16 @@ def fault_cases():
     return cases
 
 
+def load_test_file(name: str):
+    """tests/NAME.py, loaded by its path (tests/ is not a package); its cases are the bad-input group's."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "tests" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def bad_input_cases():
-    sys.path.insert(0, str(ROOT / "tests"))
-    import test_bad_input
+    test_bad_input = load_test_file("test_bad_input")
 
     prepared: dict[str, Path] = {}
 

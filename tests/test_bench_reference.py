@@ -4,15 +4,14 @@ caller (the timing itself needs the paper's code and its PyTorch interpreter: be
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 import pytest
 
 from mamba_rl.bench import update_timer
 from mamba_rl.cli import main
 from mamba_rl.config import make_config
-
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+from mamba_rl.reference_code.reference_checkout import PATCHES
+from mamba_rl.reference_code.timing import UPDATE_PATCHES, ReferenceWorker
 
 
 def test_bench_refuses_a_reference_dir_without_the_papers_code(tmp_path, capsys):
@@ -21,13 +20,32 @@ def test_bench_refuses_a_reference_dir_without_the_papers_code(tmp_path, capsys)
     assert "no dreamer.py" in err and "zoharri/mamba" in err
 
 
-def test_a_failing_reference_worker_reports_its_error(tmp_path, monkeypatch):
-    monkeypatch.syspath_prepend(str(BENCHMARKS))
-    from throughput import ReferenceWorker
+def test_bench_refuses_an_environment_without_a_reference_setup(tmp_path, capsys):
+    (tmp_path / "dreamer.py").write_text("")
+    argv = ["bench", "--reference-dir", str(tmp_path), "--env", "Reacher-1", "--output", str(tmp_path / "out")]
+    assert main(argv) == 2
+    assert "--env Reacher-1: no reference setup; choose from PRN, Rooms-3, EscapeRoom" in capsys.readouterr().err
 
-    with pytest.raises(RuntimeError, match="does not look like a checkout") as raised:
+
+def test_a_directory_that_is_not_the_papers_code_is_refused_before_any_worker_starts(tmp_path):
+    with pytest.raises(ValueError, match="does not look like a checkout of zoharri/mamba"):
         ReferenceWorker(sys.executable, tmp_path / "not-the-reference", "PRN", 1, tmp_path / "worker.log")
+
+
+def test_a_failing_reference_worker_reports_its_error(tmp_path):
+    """A checkout whose dreamer.py fails on import: the worker, started on the patched copy with it on its
+    PYTHONPATH, fails there, and its error comes back with the end of its log."""
+    checkout = tmp_path / "mamba"
+    (checkout / "envs").mkdir(parents=True)
+    (checkout / "configs.yaml").write_text("defaults: {}\n")
+    (checkout / "dreamer.py").write_text("raise ImportError('this dreamer.py is broken')\n")
+    for filename, original, _, _ in [*PATCHES, *UPDATE_PATCHES]:  # the texts the copy's patches replace
+        path = checkout / filename
+        path.write_text((path.read_text() if path.exists() else "") + original + "\n")
+    with pytest.raises(RuntimeError, match="this dreamer.py is broken") as raised:
+        ReferenceWorker(sys.executable, checkout, "PRN", 1, tmp_path / "worker.log")
     assert "before printing 'READY '" in str(raised.value)
+    assert not (checkout / "__pycache__").exists()  # the checkout itself is never run or changed
 
 
 @pytest.mark.slow

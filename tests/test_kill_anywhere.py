@@ -1,41 +1,30 @@
-"""Kill anywhere (the CI size of `benchmarks/kill_anywhere.py`): a run SIGKILLed at random moments and resumed each
-time loses nothing; and an Orbax save killed half-way never leaves a checkpoint that loads wrong."""
+"""Kill anywhere (the CI size of `python -m mamba_rl.testing.kill_anywhere`): a run SIGKILLed at random moments and
+resumed each time loses nothing; and an Orbax save killed half-way never leaves a checkpoint that loads wrong."""
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import signal
 import subprocess
 import sys
 import textwrap
 import time
-from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
 
 from mamba_rl.checkpoint import Checkpointer
+from mamba_rl.testing import kill_anywhere
 
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
 
-def load_harness():
-    """benchmarks/kill_anywhere.py by its path (benchmarks/ is not a package)."""
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "kill_anywhere.py"
-    spec = importlib.util.spec_from_file_location("kill_anywhere", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 @pytest.mark.slow
 def test_a_run_killed_at_random_moments_and_resumed_each_time_loses_nothing(tmp_path, monkeypatch):
-    harness = load_harness()
     # the compiled programs of this test session serve the run's sessions too
     monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", jax.config.jax_compilation_cache_dir or str(tmp_path / "cache"))
-    result = harness.kill_anywhere(tmp_path, kills=2, seed=9, steps=120, reference=True, report=lambda line: None)
+    result = kill_anywhere.kill_anywhere(tmp_path, kills=2, seed=9, steps=120, reference=True, report=lambda line: None)
     assert result["kills_made"] == 2, result
     assert result["ok"], result["problems"]
     assert result["final"]["metrics_equal_reference"] and result["final"]["replay_equal_reference"]

@@ -1,7 +1,7 @@
 """The world model matches the MAMBA reference where it was measured to differ: initialisation, the
 local-reconstruction pairing, KL at every step, the imagination horizon's meaning.
 
-The reference numbers come from running its own code under PyTorch (`benchmarks/reference_fixtures.py`),
+The reference numbers come from running its own code under PyTorch (`calibration/reference_fixtures.py`),
 stored in tests/data so that the suite needs neither PyTorch nor the reference.
 """
 

@@ -1,17 +1,17 @@
-"""benchmarks/reference_run.py keeps the longest curve of the reference in benchmarks/results: a restarted run's
+"""calibration/reference_run.py keeps the longest curve of the reference in benchmarks/results: a restarted run's
 shorter curve does not overwrite it until it gets as far."""
 
 import importlib.util
 import json
 from pathlib import Path
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "reference_run.py"
+SCRIPT = Path(__file__).resolve().parents[1] / "calibration" / "reference_run.py"
 
 
 def _reference_run():
     spec = importlib.util.spec_from_file_location("reference_run", SCRIPT)
     module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)  # the outer part only: torch is imported by the driver it re-executes
+    spec.loader.exec_module(module)  # its module level: the standard library and numpy (torch is the driver's)
     return module
 
 

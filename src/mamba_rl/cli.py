@@ -349,26 +349,20 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _bench_against_reference(args: argparse.Namespace) -> int:
-    """The side-by-side timing lives in the source checkout's benchmarks/ (it drives the reference's code under its
-    own interpreter): run it with this interpreter and the same options."""
-    import subprocess
-
-    script = Path(__file__).resolve().parents[2] / "benchmarks" / "throughput.py"
-    if not script.exists():
-        print(f"error: --reference-dir needs the project's source checkout ({script} is missing); run "
-              "benchmarks/throughput.py --reference-dir PATH from a clone instead", file=sys.stderr)
-        return 2
+    """`bench --reference-dir`: the paper's own code's update against mamba-rl's, alternating in one run
+    (`reference_code/timing.py`); the result is also kept in the source checkout's benchmarks/results when the
+    package runs from one."""
     if not (Path(args.reference_dir) / "dreamer.py").exists():
         print(f"error: --reference-dir {args.reference_dir}: no dreamer.py there; give a checkout of the paper's "
               "code (github zoharri/mamba)", file=sys.stderr)
         return 2
-    command = [sys.executable, str(script), "--reference-dir", args.reference_dir, "--out", args.output,
-               "--preset", args.preset, "--rounds", str(args.rounds)]
-    command += [f"--env={env_id}" for env_id in args.env or ["PRN"]]
-    command += [f"--set={pair}" for pair in args.set or []]
-    if args.reference_python:
-        command += ["--reference-python", args.reference_python]
-    return subprocess.call(command)
+    # start-up time: the timing loads JAX
+    from mamba_rl.reference_code.timing import checkout_result_copy, compare_with_reference
+
+    compare_with_reference(Path(args.reference_dir), args.env or ["PRN"], Path(args.output), preset=args.preset,
+                           overrides=parse_overrides(args.set or []), rounds=args.rounds,
+                           reference_python=args.reference_python, copy_to=checkout_result_copy())
+    return 0
 
 
 def _sweep(args: argparse.Namespace) -> int:
@@ -478,10 +472,10 @@ def _add_bench_parser(sub) -> None:
                         "per-seed speed-up is against the first count")
     b.add_argument("--reference-dir", default=None, metavar="PATH",
                    help="instead: time the paper's own code (a checkout of zoharri/mamba) against mamba-rl's update, "
-                        "alternating in one run, and write the ratio (needs the source checkout's benchmarks/)")
+                        "alternating in one run, and write the ratio")
     b.add_argument("--reference-python", default=None, metavar="PYTHON",
                    help="with --reference-dir: an interpreter with torch, numpy, ruamel.yaml, gym 0.23, opencv "
-                        "(default: .venv-reference in the checkout, created on first use)")
+                        "(default: .venv-reference in the current directory, created on first use)")
     b.add_argument("--env", action="append", default=None, metavar="ID",
                    help="with --reference-dir: PRN, Rooms-3 or EscapeRoom, repeatable (default PRN)")
     b.add_argument("--rounds", type=_positive, default=5,

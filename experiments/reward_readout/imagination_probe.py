@@ -1,6 +1,6 @@
 """What does a PRN run's world model imagine? Rolls the prior from replayed states under three action sources.
 
-    .venv/bin/python benchmarks/imagination_probe.py results/mamba_fast_prn_s0/run \
+    .venv/bin/python experiments/reward_readout/imagination_probe.py results/mamba_fast_prn_s0/run \
         --out results/mamba_fast_prn_s0/imagination.json
 
 Takes replayed meta-episodes whose first sub-episode found the goal, runs the posterior over them, and from the
@@ -33,7 +33,7 @@ from mamba_rl.dreamer.rssm import LatentState, features
 from mamba_rl.envs.families.prn.env import STEP_SCALE, PointRobotNavigation, PointRobotTask
 from mamba_rl.load import load_policy
 
-from learning_diagnostics import emit  # benchmarks/, beside this file
+from learning_diagnostics import emit  # beside this file
 
 
 def probe(run_dir: Path, checkpoint: str = "latest", recent: int = 600, sequences: int = 32, horizon: int = 15,

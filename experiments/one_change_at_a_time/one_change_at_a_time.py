@@ -1,7 +1,8 @@
 """One change at a time on PRN: which setting moves the learning curve.
 
-    nice -n 5 .venv/bin/python benchmarks/one_change_at_a_time.py --steps 300000 --out results/one_change
-    .venv/bin/python benchmarks/one_change_at_a_time.py --out results/one_change --table-only
+    nice -n 5 .venv/bin/python experiments/one_change_at_a_time/one_change_at_a_time.py --steps 300000 \\
+        --out results/one_change
+    .venv/bin/python experiments/one_change_at_a_time/one_change_at_a_time.py --out results/one_change --table-only
 
 Each row is a preset plus `--set` overrides, trained (or resumed, the same command) one after the other with
 `benchmarks/learning.py` into OUT/<row>/ (held-out return on the 100 fixed tasks every 50k real steps), then
@@ -24,6 +25,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+LEARNING = Path(__file__).resolve().parents[2] / "benchmarks" / "learning.py"  # the learning benchmark each row runs
 EARLIER = ["init_scheme=lecun", "reconstruction_window=0", "kl_steps=indices", "imag_horizon=3",
            "pretrain_updates=100", "initial_wm_horizon=50", "wm_horizon_steps=200000"]
 # mamba-fast's changes to mamba on PRN (config.PRESETS and PRESET_ENV_DEFAULTS), as
@@ -104,7 +106,7 @@ def main() -> None:
         if done is not None and done["env_steps"] >= args.steps:
             continue
         preset, overrides = ROWS[name]
-        command = [sys.executable, str(Path(__file__).with_name("learning.py")), "--preset", preset,
+        command = [sys.executable, str(LEARNING), "--preset", preset,
                    "--steps", str(args.steps), "--out", str(args.out / name), "--seed", str(args.seed), "--no-progress"]
         command += [arg for setting in overrides for arg in ("--set", setting)]
         print("running", " ".join(command), flush=True)

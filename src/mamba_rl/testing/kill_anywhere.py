@@ -1,9 +1,14 @@
 """Kill anywhere: SIGKILL a tiny MAMBA training at random moments, resume it each time, check nothing was lost.
 
-    .venv/bin/python benchmarks/kill_anywhere.py --kills 10 --seed 0 --out results/kill_anywhere
+    python -m mamba_rl.testing.kill_anywhere --kills 10 --seed 0 --out results/kill_anywhere \\
+        [--result benchmarks/results/kill_anywhere.json]
+
+OUT holds the runs, their logs and OUT/result.json; --result is a copy of the result (by default
+benchmarks/results/kill_anywhere.json under the current directory, where a source checkout keeps the measured one).
+`kill_anywhere(...)` is the same from Python (tests/test_kill_anywhere.py runs a small one).
 
 The run is `mamba-rl train` (the CLI's `main`) in a subprocess, on PRN with tiny networks and frequent
-checkpoints, evaluations and replay writes. The subprocess is the CLI started through this file (`_child`), which
+checkpoints, evaluations and replay writes. The subprocess is the CLI started through this module (`_child`), which
 wraps a few methods to note, in a small memory-mapped file, the phase the run is in (collection, update,
 checkpoint write, replay-file write, evaluation, ...) and its counters; the harness reads it to aim each kill at
 a phase (targets cycle through `TARGETS` in a seeded random order; the kill comes after a random number of
@@ -27,6 +32,7 @@ import json
 import mmap
 import os
 import random
+import re
 import shutil
 import signal
 import struct
@@ -52,6 +58,10 @@ TARGETS = ("collection", "update", "checkpoint", "replay-write", "evaluation")
 MAX_DELAY_S = {"collection": 0.002, "update": 0.05, "checkpoint": 0.3, "replay-write": 0.0, "evaluation": 0.3}
 _BOARD = struct.Struct(f"<iqq{len(PHASES)}i")  # phase, updates, env steps, entries per phase
 SESSION_TIMEOUT_S = 600
+# The replay's file names, `<index>-<length>.npz`, stated here rather than taken from the replay: the checks do not
+# trust the code they check.
+EPISODE_FILE = re.compile(r"^(?P<index>\d{8,})-(?P<length>\d+)\.npz$")
+DEFAULT_RESULT = Path("benchmarks") / "results" / "kill_anywhere.json"
 
 
 # ----------------------------------------------------------------------------- the child: the CLI, instrumented
@@ -86,13 +96,11 @@ class PhaseBoard:
 
 
 def _instrument(board: PhaseBoard, resumed: bool) -> None:
-    import importlib
-
-    from mamba_rl.checkpoint import Checkpointer
-    from mamba_rl.logger import RunLogger
-
-    dreamer, loop = importlib.import_module("mamba_rl.runs.dreamer"), importlib.import_module("mamba_rl.runs.loop")
-    replay = importlib.import_module("mamba_rl.replay")
+    # in the child only: the harness itself loads no JAX until its checks
+    from mamba_rl import replay
+    from mamba_rl.checkpoint import Checkpointer  # likewise
+    from mamba_rl.logger import RunLogger  # likewise
+    from mamba_rl.runs import dreamer, loop  # likewise
 
     def wrap(owner, name: str, phase: str | None, nested: bool = True, after: Callable | None = None) -> None:
         """`phase` (None: unchanged) while owner.name runs; `nested`: the phase before it again afterwards."""
@@ -137,7 +145,7 @@ def _child(board_path: str, argv: list[str]) -> int:
     board = PhaseBoard(board_path)
     board.write("startup")
     _instrument(board, resumed="--resume" in argv)
-    from mamba_rl.cli import main
+    from mamba_rl.cli import main  # the child only: the harness process never runs the CLI itself
 
     return main(argv)
 
@@ -173,9 +181,10 @@ def has_checkpoint(run_dir: Path) -> bool:
 
 def check_checkpoint(run_dir: Path) -> dict[str, Any]:
     """`latest` restores (state onto the agent's template, extras, metadata) and its step is the state's."""
+    # start-up time: JAX is loaded at the first check, not when the harness (or its child) starts
     from mamba_rl.checkpoint import Checkpointer
-    from mamba_rl.dreamer.agent import DreamerAgent
-    from mamba_rl.run_setup import make_env, read_run_config
+    from mamba_rl.dreamer.agent import DreamerAgent  # likewise
+    from mamba_rl.run_setup import make_env, read_run_config  # likewise
 
     config = read_run_config(run_dir)
     env = make_env(config, config.num_envs, config.seed)
@@ -197,13 +206,13 @@ def check_checkpoint(run_dir: Path) -> dict[str, Any]:
 def check_replay(run_dir: Path) -> dict[str, Any]:
     """Every episode file loads whole: one per index, the length its name says, one meta-episode from first to
     last step; and the replay loads as a resumed run loads it."""
-    import numpy as np
+    import numpy as np  # start-up time, as in check_checkpoint
 
-    from mamba_rl.replay import _EPISODE_FILE, MetaEpisodeReplay
+    from mamba_rl.replay import MetaEpisodeReplay  # likewise
 
     problems, indices = [], []
     for path in sorted((run_dir / "replay").iterdir()):
-        match = _EPISODE_FILE.match(path.name)
+        match = EPISODE_FILE.match(path.name)
         if match is None:
             continue
         indices.append(int(match["index"]))
@@ -230,7 +239,7 @@ def check_replay(run_dir: Path) -> dict[str, Any]:
 
 def metric_rows(run_dir: Path) -> tuple[list[dict], list[str]]:
     """The rows of metrics.jsonl without the clock columns, and the problems of the file itself."""
-    from mamba_rl.logger import read_metrics
+    from mamba_rl.logger import read_metrics  # start-up time, as in check_checkpoint
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -264,8 +273,8 @@ def _start(run_dir: Path, steps: int, board_path: Path, resume: bool, log_path: 
     with open(log_path, "a") as log:
         log.write(f"\n$ {' '.join(argv)}\n")
         log.flush()
-        return subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "_child", str(board_path), *argv],
-                                stdout=log, stderr=subprocess.STDOUT, env=_child_env(log_path.parent))
+        return subprocess.Popen([sys.executable, "-m", "mamba_rl.testing.kill_anywhere", "_child", str(board_path),
+                                 *argv], stdout=log, stderr=subprocess.STDOUT, env=_child_env(log_path.parent))
 
 
 def _wait_for(process: subprocess.Popen, board: PhaseBoard, run_dir: Path, target: str, entries: int,
@@ -408,14 +417,20 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "_child":
         return _child(argv[1], argv[2:])
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m mamba_rl.testing.kill_anywhere",
+                                     description=__doc__.split("\n\n")[0])
     parser.add_argument("--kills", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--steps", type=int, default=400, help="env steps of the run (2 envs, 20-step meta-episodes)")
     parser.add_argument("--no-reference", action="store_true", help="skip the comparison with a run never killed")
-    parser.add_argument("--out", type=Path, default=Path("results/kill_anywhere"))
+    parser.add_argument("--out", type=Path, default=Path("results/kill_anywhere"),
+                        help="the runs, their logs and result.json (default results/kill_anywhere)")
+    parser.add_argument("--result", type=Path, default=DEFAULT_RESULT,
+                        help=f"a copy of result.json (default {DEFAULT_RESULT}, under the current directory)")
     args = parser.parse_args(argv)
     result = kill_anywhere(args.out, args.kills, args.seed, args.steps, reference=not args.no_reference)
+    args.result.parent.mkdir(parents=True, exist_ok=True)
+    args.result.write_text(json.dumps(result, indent=2))
     print(json.dumps({k: result[k] for k in ("kills_made", "landed", "wall_s", "ok", "problems")}, indent=2))
     return 0 if result["ok"] else 1
 

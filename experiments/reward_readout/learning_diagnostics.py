@@ -1,6 +1,6 @@
 """Does a run's world model see the sparse reward? Reward-head and critic read-outs on replayed meta-episodes.
 
-    .venv/bin/python benchmarks/learning_diagnostics.py results/learning_prn/run \
+    .venv/bin/python experiments/reward_readout/learning_diagnostics.py results/learning_prn/run \
         --out results/learning_prn/diagnostics.json
 
 Takes the newest replayed meta-episodes that contain a reward, runs the posterior of the checkpoint's world model

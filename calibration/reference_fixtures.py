@@ -4,10 +4,11 @@ Runs the paper's PyTorch code (github zoharri/mamba, commit 411bdfe) from a chec
 line and writes small JSON files that the test suite reads; neither the package nor the tests import the
 reference or torch.
 
-    python benchmarks/reference_fixtures.py --reference-dir /path/to/mamba --out tests/data
+    python calibration/reference_fixtures.py --reference-dir /path/to/mamba --out tests/data
 
 Needs torch and numpy (any CPU build), nothing else: ``wandb``, which ``tools.py`` imports at module level,
-is replaced by an empty stub module before the import.
+is replaced by an empty stub module before the import. Of the reference only ``tools.py`` and ``networks.py`` are
+loaded, each from its path in the checkout under its own name (``networks`` imports ``tools``, found loaded).
 
 Outputs:
 
@@ -23,6 +24,7 @@ Outputs:
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
 import pathlib
@@ -36,14 +38,17 @@ TRUNC_STD_FACTOR = 0.87962566103423978  # std of a unit normal truncated to [-2,
 
 
 def import_reference(reference_dir: pathlib.Path):
+    """The reference's `tools` and `networks` modules, loaded from their files in the checkout."""
     if "wandb" not in sys.modules:
         sys.modules["wandb"] = types.ModuleType("wandb")
-    sys.path.insert(0, str(reference_dir))
-    import torch  # noqa: F401
-    import tools  # type: ignore
-    import networks  # type: ignore
-
-    return tools, networks
+    modules = []
+    for name in ("tools", "networks"):  # in this order: networks.py imports tools
+        spec = importlib.util.spec_from_file_location(name, reference_dir / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+        modules.append(module)
+    return tuple(modules)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -138,7 +143,7 @@ def window_pairing(tools) -> dict:
             "models.py: WorldModel._compute_prediction_losses (feat.repeat(1, w, 1) of the latents at the L "
             "sampled indices; embeddings from window_data_repeat(embed, w, idx); targets from "
             "window_data_repeat(data[key], w, idx, shift_left=True)); produced by "
-            "benchmarks/reference_fixtures.py"
+            "calibration/reference_fixtures.py"
         ),
         encoding=(
             "data[b, t] = t + 1000*b run through the reference functions under torch; every stored *_time "
@@ -434,7 +439,7 @@ def init_variance(networks) -> dict:
             f"MAMBA reference (github zoharri/mamba, commit {REFERENCE_COMMIT}): networks.py: RSSM (built as "
             "models.py: WorldModel.__init__ with configs.yaml defaults + halfcircle), GRUCell, MLP, ActionHead, "
             "ConvEncoder, ConvDecoder; tools.py: weight_init, uniform_weight_init; produced by "
-            "benchmarks/reference_fixtures.py"
+            "calibration/reference_fixtures.py"
         ),
         protocol=PROTOCOL,
         rssm_config=dict(

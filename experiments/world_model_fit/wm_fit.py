@@ -1,6 +1,6 @@
 """How fast does a world model learn PRN's sparse reward per update? Ours and the reference's, on the same data.
 
-    .venv/bin/python benchmarks/wm_fit.py --out results/wm_fit --updates 600 --eval-every 50 \\
+    .venv/bin/python experiments/world_model_fit/wm_fit.py --out results/wm_fit --updates 600 --eval-every 50 \\
         [--set reconstruction_window=0 ...] [--name label] \\
         [--reference-dir /path/to/mamba --python /path/to/torch/python]
 
@@ -16,8 +16,9 @@ of training batches (B whole meta-episodes each), and trains only the world mode
   predictable where the goal was found before in the meta-episode);
 - the same two elsewhere, and the fraction of rewarded steps predicted above half their real reward.
 
-With --reference-dir it then trains the reference's `models.py: WorldModel` (its `halfcircle` config, via
-`benchmarks/reference_run.py`'s loader) on exactly the same batches, converted to its keys (`state`, `reward`,
+With --reference-dir it then trains the reference's `models.py: WorldModel` (its `halfcircle` config, built by
+`mamba_rl.reference_code.reference_checkout` from a patched copy in OUT/reference_src, as
+calibration/reference_run.py builds it) on exactly the same batches, converted to its keys (`state`, `reward`,
 `time_step`, ...), in the reference's interpreter, and writes its rows beside ours. Our model trains with the
 `mamba` preset on PRN and any --set overrides, which name the run (or --name).
 
@@ -37,16 +38,18 @@ from pathlib import Path
 
 import numpy as np
 
-import reference_run as rr  # beside this file; its module level is the standard library only
-
+REPO_ROOT = Path(__file__).resolve().parents[2]
 HELD_OUT = 16  # held-out rewarded meta-episodes for the read-out
 
 
 def add_curve(out: Path, name: str, rows: list[dict]) -> None:
+    """OUT/curves.json with `name`'s rows, replaced whole (a reader never sees half a file)."""
     path = out / "curves.json"
     curves = json.loads(path.read_text()) if path.exists() else {}
     curves[name] = rows
-    rr.write_json_atomic(path, curves)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(curves, indent=1))
+    os.replace(tmp, path)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -213,9 +216,13 @@ def train_reference(args, data_path: Path, eval_every: int, updates: int) -> Non
     np.random.seed(0)
     out = Path(args.out).resolve()
     args.seed, args.prefill_episodes = 0, None
-    dreamer, _, tools, config = rr.load_reference(args, out / "reference_src")
-    logger = rr.JsonLinesLogger(0, config.action_repeat, Path(os.devnull))
-    agent = rr.build_agent(dreamer, tools, config, logger, dreamer.make_env(config, "eval"), {}, None)
+    # the package's helpers, on PYTHONPATH beside the patched copy: mamba_rl is not installed under this interpreter
+    import reference_checkout
+
+    dreamer, _, tools = reference_checkout.import_reference()
+    config = reference_checkout.build_config(Path(args.reference_src), tools, args, out)
+    logger = reference_checkout.JsonLinesLogger(0, config.action_repeat, Path(os.devnull))
+    agent = reference_checkout.build_agent(dreamer, tools, config, logger, dreamer.make_env(config, "eval"), {}, None)
     wm = agent._wm
     data = dict(np.load(data_path))
     held = to_reference_keys(data, "held", slice(None))
@@ -247,9 +254,11 @@ def main() -> None:
     parser.add_argument("--name", default=None, help="curve name (default: 'ours' + the overrides)")
     parser.add_argument("--skip-ours", action="store_true", help="only the reference")
     parser.add_argument("--reference-dir", default=None, help="also train the reference's world model")
-    parser.add_argument("--python", default=None, help="the reference's interpreter (see reference_run.py)")
+    parser.add_argument("--python", default=None,
+                        help="the reference's interpreter (default: .venv-reference, as calibration/reference_run.py)")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--reference-driver", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--reference-src", default=None, help=argparse.SUPPRESS)  # the driver's patched copy
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     if args.reference_driver:
@@ -260,11 +269,16 @@ def main() -> None:
         name = args.name or " ".join(["ours", *args.set])
         train_ours(args.out, name, data_path, args.set, args.eval_every, args.updates)
     if args.reference_dir:
-        python = rr.ensure_interpreter(args.python)
+        # this side only: the driver runs under the reference's interpreter, which has no mamba_rl
+        from mamba_rl.reference_code.reference_checkout import (child_environment, ensure_interpreter,
+                                                                prepare_reference_copy)
+
+        python = ensure_interpreter(args.python, REPO_ROOT / ".venv-reference")
+        src = prepare_reference_copy(Path(args.reference_dir).resolve(), args.out.resolve() / "reference_src")
         subprocess.run([python, __file__, "--reference-driver", "--out", str(args.out), "--updates",
                         str(args.updates), "--eval-every", str(args.eval_every), "--threads", str(args.threads),
-                        "--reference-dir", args.reference_dir], check=True,
-                       env={**os.environ, "OMP_NUM_THREADS": str(args.threads)})
+                        "--reference-dir", args.reference_dir, "--reference-src", str(src)], check=True,
+                       env=child_environment(src, args.threads))
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Held-out return of a run's checkpoints with the actor's mode (what `mamba-rl eval` scores) and with actions
 sampled from the actor (what the training envs are collected with), on the same held-out tasks.
 
-    .venv/bin/python benchmarks/mode_vs_sample.py results/mamba_fast_prn_s1/run \
+    .venv/bin/python experiments/collapse/mode_vs_sample.py results/mamba_fast_prn_s1/run \
         --out benchmarks/results/mamba_fast_prn_s1_mode_vs_sample.json
 
 A policy whose sampled actions still find the goals while its mode does not has not lost the search behaviour, only

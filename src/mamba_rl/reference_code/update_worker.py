@@ -1,23 +1,26 @@
-"""Time the paper's own code's training update (`dreamer.Dreamer._train`), one side of `throughput.py --reference-dir`.
+"""Time the paper's own code's training update (`dreamer.Dreamer._train`): the reference side of
+`mamba-rl bench --reference-dir`.
 
-Runs under the reference's interpreter (torch, gym 0.23; see reference_run.py) as a worker that the throughput
-benchmark starts once per environment and drives over stdin / stdout, so that the two implementations' updates
+A script run by its path under the reference's interpreter (torch, gym 0.23), never imported by mamba-rl: `timing.py`
+starts it once per environment with the patched copy of the checkout on its PYTHONPATH
+(`reference_checkout.child_environment`) and drives it over stdin / stdout, so that the two implementations' updates
 alternate in one run on one machine:
 
-    python benchmarks/reference_update.py --reference-dir PATH --section halfcircle --task halfcircle_prn \\
+    PYTHON update_worker.py --reference-src COPY --section halfcircle --task halfcircle_prn \\
         [--set num_meta_episodes=2 ...]
 
 It builds the reference's agent from its config section (merged over `defaults`, with `dreamer.py: main`'s
-rewrites, as reference_run.py does), fills a replay with `--prefill` random meta-episodes collected by the reference's
-own collector (`tools.simulate`), runs one warm-up update, and prints `READY {json}`. Each stdin line `N` then runs
-N updates, each on a fresh batch from the reference's sampler (drawn before the clock starts, as the batch of
-mamba-rl's side is), and prints `TIMES [seconds, ...]`; `quit` or end of input stops it. Every other line it prints
-is the reference's own output and carries no prefix.
+rewrites), fills a replay with `--prefill` random meta-episodes collected by the reference's own collector
+(`tools.simulate`), runs one warm-up update, and prints `READY {json}`. Each stdin line `N` then runs N updates, each
+on a fresh batch from the reference's sampler (drawn before the clock starts, as the batch of mamba-rl's side is),
+and prints `TIMES [seconds, ...]`; `quit` or end of input stops it. Every other line it prints is the reference's own
+output and carries no prefix.
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import collections
 import json
 import sys
@@ -26,20 +29,10 @@ import time
 import warnings
 from pathlib import Path
 
-from reference_run import JsonLinesLogger, build_agent, build_config, prepare_reference_copy
-
-# Applied on top of reference_run.PATCHES: (file, original, replacement, reason).
-UPDATE_PATCHES = [
-    ("envs/wrappers.py", "        self._random = np.random.RandomState()\n\n    def action_space(self):",
-     "        self._random = np.random.RandomState()\n\n    @property\n    def action_space(self):",
-     "OneHotAction.action_space lacks its @property (NormalizeActions' too, unused here), so that the Rooms "
-     "agent cannot be built: `helper_env.action_space` is a bound method without .n or .shape"),
-]
+import reference_checkout  # beside this file
 
 
 def parse_sets(pairs: list[str]) -> dict:
-    import ast
-
     overrides = {}
     for pair in pairs:
         key, value = pair.split("=", 1)
@@ -52,7 +45,7 @@ def parse_sets(pairs: list[str]) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--reference-dir", required=True)
+    parser.add_argument("--reference-src", required=True, help="the patched copy of the checkout (on PYTHONPATH)")
     parser.add_argument("--section", required=True, help="config section of configs.yaml, e.g. halfcircle")
     parser.add_argument("--task", required=True, help="the reference's task name, e.g. halfcircle_prn, rooms_3")
     parser.add_argument("--set", action="append", default=[], help="config override key=value (Python literal)")
@@ -60,12 +53,11 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    if not (Path(args.reference_dir) / "dreamer.py").exists():
-        sys.exit(f"--reference-dir {args.reference_dir} does not look like a checkout of zoharri/mamba (no dreamer.py)")
 
-    import numpy as np
-    import torch
-    from torch import distributions as torchd
+    dreamer, parallel, tools = reference_checkout.import_reference()  # first, so that a broken copy is what fails
+    import numpy as np  # after the reference's modules (which import it too), for the reason above
+    import torch  # likewise
+    from torch import distributions as torchd  # likewise
 
     warnings.filterwarnings("ignore", category=FutureWarning, message=r".*torch\.cuda\.amp.*")
     torch.set_num_threads(args.threads)
@@ -73,17 +65,12 @@ def main() -> None:
     np.random.seed(args.seed)
     with tempfile.TemporaryDirectory(prefix="reference_update_") as tmp:
         tmp = Path(tmp)
-        src = prepare_reference_copy(Path(args.reference_dir).resolve(), tmp / "src", UPDATE_PATCHES)
-        sys.path.insert(0, str(src))
-        import dreamer  # noqa: E402  (the reference's modules, from the patched copy)
-        import parallel
-        import tools
-
-        config = build_config(src, tools, args, tmp / "run", sections_used=("defaults", args.section), task=args.task,
-                              overrides=parse_sets(args.set))
+        config = reference_checkout.build_config(
+            Path(args.reference_src), tools, args, tmp / "run", sections_used=("defaults", args.section),
+            task=args.task, overrides=parse_sets(args.set))
         config.traindir = tmp / "run" / "train_eps"
         config.traindir.mkdir(parents=True)
-        logger = JsonLinesLogger(0, config.action_repeat, tmp / "log.jsonl")
+        logger = reference_checkout.JsonLinesLogger(0, config.action_repeat, tmp / "log.jsonl")
         helper_env = dreamer.make_env(config, "train")
         envs = [parallel.Damy(dreamer.make_env(config, "train")) for _ in range(config.envs)]
         acts = helper_env.action_space
@@ -102,7 +89,8 @@ def main() -> None:
         tasks = [helper_env.sample_task() for _ in range(args.prefill)]
         tools.simulate(random_agent, envs, tasks, train_eps, config.traindir, logger, is_eval=False,
                        limit=config.dataset_size, num_meta_episodes=config.num_meta_episodes)
-        agent = build_agent(dreamer, tools, config, logger, helper_env, train_eps, np.random.RandomState(0))
+        agent = reference_checkout.build_agent(dreamer, tools, config, logger, helper_env, train_eps,
+                                               np.random.RandomState(0))
         start = time.perf_counter()
         agent._train(next(agent._dataset))
         warmup_s = time.perf_counter() - start
@@ -113,8 +101,7 @@ def main() -> None:
                 "reconstruction_window": config.reconstruction_window, "num_meta_episodes": config.num_meta_episodes,
                 "max_episode_length": config.max_episode_length, "torch": torch.__version__,
                 "threads": torch.get_num_threads(), "compile": bool(config.compile), "warmup_s": warmup_s,
-                "episodes_in_replay": len(train_eps),
-                "patches": [reason for *_, reason in UPDATE_PATCHES]}
+                "episodes_in_replay": len(train_eps)}
         print("READY " + json.dumps(info), flush=True)
         for line in sys.stdin:
             if line.strip() in ("", "quit"):

@@ -1,6 +1,6 @@
 """Run the paper's own PyTorch code (github zoharri/mamba) on PRN and record its learning curve on this machine.
 
-    nice -n 10 python benchmarks/reference_run.py --reference-dir /path/to/mamba \\
+    nice -n 10 .venv/bin/python calibration/reference_run.py --reference-dir /path/to/mamba \\
         --out results/reference_prn --steps 1000000 --eval-every 50000
 
 The reference's `halfcircle` config (merged over `defaults`, with the rewrites of `dreamer.py: main`) is run
@@ -22,48 +22,41 @@ normaliser, the replay (its episode files stay in OUT/train_eps, the order of th
 the counters, the python / numpy / torch RNGs and the replay sampler's RNG, and the curve so far.
 
 `--diagnose` trains and collects nothing: it loads OUT/checkpoint.pt into the reference agent and writes the read-out
-of `benchmarks/learning_diagnostics.py` (same selection, same keys, plus `source`, `real_env_steps`, `updates`)
-to --diagnose-out, computed with the reference's own `preprocess`, encoder, `dynamics.observe` (posterior
+of `experiments/reward_readout/learning_diagnostics.py` (same selection, same keys, plus `source`, `real_env_steps`,
+`updates`) to --diagnose-out, computed with the reference's own `preprocess`, encoder, `dynamics.observe` (posterior
 sampled), reward head and value head (`.mode()`, the two-hot mean) over each whole meta-episode.
 
-The outer part (any Python 3) writes the evaluation tasks with the project's `.venv/bin/python`, makes sure
-the reference's interpreter exists (`--python`, or `.venv-reference` created in the repository root), then
-re-executes this file under that interpreter with `--driver`. The patches applied to a copy of the reference
-(OUT/reference_src) are listed in PATCHES and RUNTIME_CHANGES below.
+The outer part runs under the project's interpreter (it uses mamba_rl): it writes the evaluation tasks, makes sure
+the reference's interpreter exists (`--python`, or `.venv-reference` created in the repository root), writes the
+patched copy of the reference (OUT/reference_src; a temporary one for `--diagnose`), then runs this file under that
+interpreter with `--driver` and the copy on its PYTHONPATH (`mamba_rl.reference_code.reference_checkout`: the
+patches are its PATCHES; the other differences from the reference's own `main` are RUNTIME_CHANGES below). The
+driver imports the package's `reference_checkout` by its bare name from that PYTHONPATH: mamba_rl is not installed
+under the reference's interpreter.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
+import functools
 import json
 import os
-import shutil
+import random
 import subprocess
 import sys
+import tempfile
 import time
+import warnings
 from pathlib import Path
+
+import numpy as np
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_VENV = REPO_ROOT / ".venv-reference"
-PROJECT_PYTHON = REPO_ROOT / ".venv" / "bin" / "python"
 CURVE_COPY = REPO_ROOT / "benchmarks" / "results" / "reference_prn_curve.json"
-REFERENCE_PACKAGES = ["torch==2.13.0", "numpy", "ruamel.yaml", "gym==0.23.1", "opencv-python-headless",
-                      "pillow", "matplotlib", "shapely"]  # the last three: Escape Room's env (reference_update.py)
-REFERENCE_IMPORTS = "import torch, numpy, ruamel.yaml, gym, cv2, PIL, matplotlib, shapely"
-CONFIG_SECTIONS = ("defaults", "halfcircle")
 NUM_EVAL_TASKS = 100
 GOAL_RADIUS = 0.2  # PRN's goal radius, in the project and in the reference (`goal_radius: 2` / 10)
-
-# Text patches applied to the copy in OUT/reference_src: (file, original, replacement, reason).
-PATCHES = [
-    ("tools.py", "import wandb\n", "wandb = None  # reference_run: wandb off\n",
-     "wandb off: the module-level import goes; the driver passes its own JSON-lines logger, so the wandb "
-     "calls in tools.Logger are never reached"),
-    ("tools.py", "    random = np.random.RandomState(seed)\n",
-     "    random = seed if isinstance(seed, np.random.RandomState) else np.random.RandomState(seed)\n",
-     "sample_episodes accepts a RandomState, so that the replay sampler's RNG can be checkpointed; the driver "
-     "passes RandomState(0), the stream of the reference's default seed=0"),
-]
 
 # What the driver does differently from `python dreamer.py --configs halfcircle` without editing the source.
 RUNTIME_CHANGES = [
@@ -81,22 +74,8 @@ RUNTIME_CHANGES = [
 
 
 # ---------------------------------------------------------------------------------------------------------
-# outer part: evaluation tasks, interpreter, re-exec
+# outer part (the project's interpreter): evaluation tasks, interpreter, patched copy, the driver started
 # ---------------------------------------------------------------------------------------------------------
-
-EVAL_TASKS_SNIPPET = f"""
-import json
-from mamba_rl.config import make_config
-from mamba_rl.evaluate import HELD_OUT_SEED
-from mamba_rl.run_setup import make_env
-cfg = make_config('mamba', 'PRN')
-env = make_env(cfg, {NUM_EVAL_TASKS}, HELD_OUT_SEED)
-tasks = env.sample_tasks({NUM_EVAL_TASKS}, HELD_OUT_SEED)
-info = {{'held_out_seed': int(HELD_OUT_SEED), 'sub_episode_length': int(env.sub_episode_length),
-        'goals': [[float(g) for g in t.goal] for t in tasks]}}
-env.close()
-print('EVAL_TASKS ' + json.dumps(info))
-"""
 
 
 def write_json_atomic(path: Path, data) -> None:
@@ -110,44 +89,42 @@ def ensure_eval_tasks(out: Path) -> None:
     path = out / "eval_tasks.json"
     if path.exists():
         return
-    python = sys.executable
-    if subprocess.run([python, "-c", "import mamba_rl"], capture_output=True).returncode != 0:
-        python = str(PROJECT_PYTHON)
-    result = subprocess.run([python, "-c", EVAL_TASKS_SNIPPET], capture_output=True, text=True)
-    lines = [line for line in result.stdout.splitlines() if line.startswith("EVAL_TASKS ")]
-    if result.returncode != 0 or not lines:
-        sys.exit(f"could not get the held-out tasks from mamba_rl with {python}:\n{result.stderr[-3000:]}")
-    info = json.loads(lines[-1][len("EVAL_TASKS "):])
+    # the outer part only: the driver, under the reference's interpreter, has no mamba_rl
+    from mamba_rl.config import make_config
+    from mamba_rl.evaluate import HELD_OUT_SEED  # likewise
+    from mamba_rl.run_setup import make_env  # likewise
+
+    env = make_env(make_config("mamba", "PRN"), NUM_EVAL_TASKS, HELD_OUT_SEED)
+    tasks = env.sample_tasks(NUM_EVAL_TASKS, HELD_OUT_SEED)
     info = {"source": "mamba_rl.evaluate: make_env(make_config('mamba', 'PRN'), 100, HELD_OUT_SEED)"
-                      ".sample_tasks(100, HELD_OUT_SEED)", "goal_radius": GOAL_RADIUS, **info}
+                      ".sample_tasks(100, HELD_OUT_SEED)", "goal_radius": GOAL_RADIUS,
+            "held_out_seed": int(HELD_OUT_SEED), "sub_episode_length": int(env.sub_episode_length),
+            "goals": [[float(g) for g in t.goal] for t in tasks]}
+    env.close()
     write_json_atomic(path, info)
     print(f"wrote {len(info['goals'])} held-out tasks to {path}")
 
 
-def has_reference_packages(python: str) -> bool:
-    return subprocess.run([python, "-c", REFERENCE_IMPORTS], capture_output=True).returncode == 0
+def start_driver(args) -> None:
+    """Run this file under the reference's interpreter with --driver, the patched copy on its PYTHONPATH: in place
+    of this process for a training run (signals reach it directly), as a child beside a temporary copy for
+    --diagnose (which may run beside a live run that uses OUT/reference_src)."""
+    # the outer part only, as in ensure_eval_tasks
+    from mamba_rl.reference_code.reference_checkout import (child_environment, ensure_interpreter,
+                                                            prepare_reference_copy)
 
-
-def ensure_interpreter(requested: str | None) -> str:
-    if requested:
-        if not has_reference_packages(requested):
-            sys.exit(f"{requested} cannot `{REFERENCE_IMPORTS}`; install {' '.join(REFERENCE_PACKAGES)} into it")
-        return requested
-    python = DEFAULT_VENV / "bin" / "python"
-    if not python.exists():
-        print(f"creating {DEFAULT_VENV}")
-        subprocess.run([sys.executable, "-m", "venv", str(DEFAULT_VENV)], check=True)
-    if not has_reference_packages(str(python)):
-        # torch==2.13.0 resolves to the CPU wheel kept on this kind of machine; a bare `torch` would not
-        subprocess.run([str(python), "-m", "pip", "install", *REFERENCE_PACKAGES], check=True)
-    return str(python)
-
-
-def reexec_driver(python: str, threads: int) -> None:
-    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-        os.environ[name] = str(threads)
-    os.environ["PYTHONUNBUFFERED"] = "1"
-    os.execv(python, [python, str(Path(__file__).resolve()), "--driver", *sys.argv[1:]])
+    python = ensure_interpreter(args.python, DEFAULT_VENV)
+    reference_dir, out = Path(args.reference_dir).resolve(), Path(args.out).resolve()
+    driver = [python, str(Path(__file__).resolve()), "--driver", *sys.argv[1:]]
+    if args.diagnose:
+        with tempfile.TemporaryDirectory(prefix="reference_src_") as tmp:
+            src = prepare_reference_copy(reference_dir, Path(tmp) / "src")
+            sys.exit(subprocess.run([*driver, "--reference-src", str(src)],
+                                    env=child_environment(src, args.threads)).returncode)
+    out.mkdir(parents=True, exist_ok=True)
+    ensure_eval_tasks(out)
+    src = prepare_reference_copy(reference_dir, out / "reference_src")
+    os.execve(python, [*driver, "--reference-src", str(src)], child_environment(src, args.threads))
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -166,107 +143,6 @@ def reaches_as_far(rows: list[dict], saved: Path) -> bool:
     return max((row["real_env_steps"] for row in rows), default=0) >= saved_steps
 
 
-def prepare_reference_copy(reference_dir: Path, target: Path, extra_patches=()) -> Path:
-    if not (reference_dir / "dreamer.py").exists() or not (reference_dir / "configs.yaml").exists():
-        sys.exit(f"{reference_dir} does not look like a checkout of zoharri/mamba (no dreamer.py / configs.yaml)")
-    if target.exists():
-        shutil.rmtree(target)
-    target.mkdir(parents=True)
-    for item in reference_dir.iterdir():
-        if item.suffix == ".py" or item.name in ("configs.yaml", "LICENSE"):
-            shutil.copy2(item, target / item.name)
-    shutil.copytree(reference_dir / "envs", target / "envs")
-    for filename, original, replacement, _ in [*PATCHES, *extra_patches]:
-        path = target / filename
-        text = path.read_text()
-        if text.count(original) != 1:
-            sys.exit(f"patch target not found exactly once in {filename}: {original!r}")
-        path.write_text(text.replace(original, replacement))
-    return target
-
-
-class JsonLinesLogger:
-    """Stands in for tools.Logger: the same `step` bookkeeping, scalars appended to a JSON-lines file."""
-
-    def __init__(self, step: int, action_repeat: int, path: Path):
-        self.step = step
-        self._action_repeat = action_repeat
-        self._path = path
-        self._pending: dict = {}
-        self.last_written: dict = {}
-
-    def get_agent_frames(self) -> int:
-        return self.step // self._action_repeat
-
-    def scalar(self, name, value) -> None:
-        self._pending[name] = value
-
-    def image(self, name, value) -> None:
-        pass
-
-    def video(self, name, value) -> None:
-        pass
-
-    def write(self, fps=False) -> None:
-        if not self._pending:
-            return
-        row = {"reference_logged_steps": int(self.step)}
-        for name, value in self._pending.items():
-            try:
-                row[name] = float(value)
-            except (TypeError, ValueError):
-                row[name] = str(value)
-        with self._path.open("a") as f:
-            f.write(json.dumps(row) + "\n")
-        self.last_written = row
-        self._pending = {}
-
-
-def merge_config(base: dict, update: dict) -> None:
-    for key, value in update.items():
-        if isinstance(value, dict) and isinstance(base.get(key), dict):
-            merge_config(base[key], value)
-        else:
-            base[key] = value
-
-
-def build_config(src: Path, tools, args, out: Path, sections_used=CONFIG_SECTIONS, task="halfcircle_prn",
-                 overrides: dict | None = None) -> argparse.Namespace:
-    """The reference's config for `sections_used` (merged in order, then `overrides`), as its dreamer.py makes it."""
-    from ruamel.yaml import YAML
-
-    sections = YAML(typ="safe", pure=True).load((src / "configs.yaml").read_text())
-    merged: dict = {}
-    for name in sections_used:
-        merge_config(merged, sections[name])
-    merge_config(merged, overrides or {})
-    # what dreamer.py's argparse makes of each default
-    config = argparse.Namespace(**{key: tools.args_type(value)(value) for key, value in merged.items()})
-
-    # the rewrites of dreamer.py: main
-    if config.all_layers != 0:
-        config.reward_layers = config.cont_layers = config.all_layers
-        config.value_layers = config.actor_layers = config.all_layers
-    config.decoder["input_reward"] = config.meta_learning
-    config.encoder["input_reward"] = config.meta_learning
-    if config.mamba_context:
-        config.batch_length = config.num_meta_episodes * config.max_episode_length
-    config.sample_first = config.mamba_context
-    config.steps //= config.action_repeat
-    config.log_every //= config.action_repeat
-    config.time_limit //= config.action_repeat
-
-    config.task = task
-    config.device = "cpu"
-    config.seed = args.seed
-    config.logdir = out
-    config.traindir = out / "train_eps"
-    config.evaldir = out / "eval_eps"
-    if getattr(args, "prefill_episodes", None) is not None:
-        config.prefill = args.prefill_episodes
-    return config
-
-
 def memory_gb() -> tuple[float, float]:
     """(current, peak) resident memory of this process in GB; the envs run inside it."""
     values = {}
@@ -277,26 +153,14 @@ def memory_gb() -> tuple[float, float]:
     return values.get("VmRSS", float("nan")), values.get("VmHWM", float("nan"))
 
 
-def load_reference(args, src_dir: Path):
-    """The patched copy in src_dir, the reference's modules imported from it, and the run's config."""
-    src = prepare_reference_copy(Path(args.reference_dir).resolve(), src_dir)
-    sys.path.insert(0, str(src))
-    import dreamer  # noqa: E402  (the reference's modules, from the patched copy)
-    import parallel
-    import tools
+def load_reference(args):
+    """The reference's modules, imported from the patched copy on PYTHONPATH, and the run's config."""
+    # the package's helpers, on PYTHONPATH beside the copy: mamba_rl is not installed under this interpreter
+    import reference_checkout
 
-    return dreamer, parallel, tools, build_config(src, tools, args, Path(args.out).resolve())
-
-
-def build_agent(dreamer, tools, config, logger, helper_env, train_eps, dataset_rng):
-    acts = helper_env.action_space
-    config.num_actions = acts.n if hasattr(acts, "n") else acts.shape[0]
-    train_dataset = tools.from_generator(
-        tools.sample_episodes(train_eps, config.batch_length, seed=dataset_rng, sample_first=config.sample_first),
-        config.batch_size)
-    agent = dreamer.Dreamer(helper_env.observation_space, acts, config, logger, train_dataset).to(config.device)
-    agent.requires_grad_(requires_grad=False)
-    return agent
+    dreamer, parallel, tools = reference_checkout.import_reference()
+    config = reference_checkout.build_config(Path(args.reference_src), tools, args, Path(args.out).resolve())
+    return reference_checkout, dreamer, parallel, tools, config
 
 
 def agent_optimizers(agent) -> dict:
@@ -316,14 +180,9 @@ def restore_agent(agent, checkpoint: dict) -> None:
 
 
 def run_driver(args) -> None:
-    import collections
-    import functools
-    import random
-    import warnings
-
-    import numpy as np
+    # the driver only: the project's interpreter, which runs the outer part (and the tests), has no torch
     import torch
-    from torch import distributions as torchd
+    from torch import distributions as torchd  # likewise
 
     warnings.filterwarnings("ignore", category=FutureWarning, message=r".*torch\.cuda\.amp.*")
     torch.set_num_threads(args.threads)
@@ -332,7 +191,7 @@ def run_driver(args) -> None:
         run_diagnose(args, out)
         return
     out.mkdir(parents=True, exist_ok=True)
-    dreamer, parallel, tools, config = load_reference(args, out / "reference_src")
+    reference_checkout, dreamer, parallel, tools, config = load_reference(args)
     checkpoint_path = out / "checkpoint.pt"
     resume = checkpoint_path.exists()
     checkpoint = torch.load(checkpoint_path, weights_only=False) if resume else None
@@ -359,7 +218,7 @@ def run_driver(args) -> None:
             stale.unlink()
         (out / "reference_log.jsonl").unlink(missing_ok=True)
 
-    logger = JsonLinesLogger(checkpoint["logger_step"] if resume else 0, config.action_repeat,
+    logger = reference_checkout.JsonLinesLogger(checkpoint["logger_step"] if resume else 0, config.action_repeat,
                              out / "reference_log.jsonl")
     make = lambda mode: dreamer.make_env(config, mode)  # noqa: E731
     helper_env = make("eval")
@@ -409,7 +268,7 @@ def run_driver(args) -> None:
         print(f"prefill done: {steps_taken} real env steps, {len(train_eps)} episode(s) kept in memory")
 
     dataset_rng = np.random.RandomState(0)
-    agent = build_agent(dreamer, tools, config, logger, helper_env, train_eps, dataset_rng)
+    agent = reference_checkout.build_agent(dreamer, tools, config, logger, helper_env, train_eps, dataset_rng)
     behavior = agent._task_behavior
     optimizers = agent_optimizers(agent)
 
@@ -460,7 +319,7 @@ def run_driver(args) -> None:
                                "on the project's 100 fixed tasks; real env steps include the prefill",
                 "reference_dir": str(Path(args.reference_dir).resolve()), "seed": config.seed,
                 "threads": args.threads, "prefill_episodes": config.prefill,
-                "patches": [reason for *_, reason in PATCHES], "runtime_changes": RUNTIME_CHANGES,
+                "patches": [reason for *_, reason in reference_checkout.PATCHES], "runtime_changes": RUNTIME_CHANGES,
                 "rows": curve}
         write_json_atomic(out / "curve.json", data)
         if not args.no_curve_copy and reaches_as_far(curve, CURVE_COPY):
@@ -569,11 +428,9 @@ DIAGNOSE_MEANS = ("real_reward_at_rewarded_steps", "predicted_reward_at_rewarded
 
 
 def run_diagnose(args, out: Path) -> None:
-    """learning_diagnostics.py's read-out for the checkpoint in OUT: nothing is trained, collected or written to OUT."""
-    import tempfile
-
-    import numpy as np
-    import torch
+    """learning_diagnostics.py's read-out for the checkpoint in OUT: nothing is trained, collected or written to OUT
+    (the patched copy is a temporary one: OUT/reference_src may be in use)."""
+    import torch  # the driver only, as in run_driver
 
     checkpoint_path = out / "checkpoint.pt"
     if not checkpoint_path.exists():
@@ -590,19 +447,19 @@ def run_diagnose(args, out: Path) -> None:
               "steps": 0, **dict.fromkeys(DIAGNOSE_MEANS), "source": "reference",
               "real_env_steps": checkpoint["counters"]["real_env_steps"], "updates": checkpoint["counters"]["updates"]}
     if rewarded:
-        with tempfile.TemporaryDirectory(prefix="reference_src_") as tmp:  # OUT/reference_src may be in use
-            dreamer, _, tools, config = load_reference(args, Path(tmp) / "src")
-            logger = JsonLinesLogger(checkpoint["logger_step"], config.action_repeat, Path(os.devnull))
-            agent = build_agent(dreamer, tools, config, logger, dreamer.make_env(config, "eval"), {}, None)
-            restore_agent(agent, checkpoint)
-            wm, length = agent._wm, min(len(e["reward"]) for e in rewarded)
-            data = wm.preprocess({key: np.stack([e[key][:length] for e in rewarded]) for key in rewarded[0]})
-            torch.manual_seed(0)  # the posterior is sampled, as dynamics.observe does in training
-            with torch.no_grad():
-                post, _ = wm.dynamics.observe(wm.encoder(data), data["action"], data["is_first"])
-                feat = wm.dynamics.get_feat(post)  # [B, T, F]
-                predicted = wm.heads["reward"](feat).mode()[..., 0].numpy()
-                value = agent._task_behavior.value(feat).mode()[..., 0].numpy()
+        reference_checkout, dreamer, _, tools, config = load_reference(args)
+        logger = reference_checkout.JsonLinesLogger(checkpoint["logger_step"], config.action_repeat, Path(os.devnull))
+        agent = reference_checkout.build_agent(dreamer, tools, config, logger, dreamer.make_env(config, "eval"), {},
+                                               None)
+        restore_agent(agent, checkpoint)
+        wm, length = agent._wm, min(len(e["reward"]) for e in rewarded)
+        data = wm.preprocess({key: np.stack([e[key][:length] for e in rewarded]) for key in rewarded[0]})
+        torch.manual_seed(0)  # the posterior is sampled, as dynamics.observe does in training
+        with torch.no_grad():
+            post, _ = wm.dynamics.observe(wm.encoder(data), data["action"], data["is_first"])
+            feat = wm.dynamics.get_feat(post)  # [B, T, F]
+            predicted = wm.heads["reward"](feat).mode()[..., 0].numpy()
+            value = agent._task_behavior.value(feat).mode()[..., 0].numpy()
         real = np.stack([e["reward"][:length] for e in rewarded])
         hit = real > 0
         means = (real[hit].mean(), predicted[hit].mean(), predicted[~hit].mean(), value[hit].mean(),
@@ -633,15 +490,15 @@ def main() -> None:
                         help="no training: learning_diagnostics.py's reward / value read-out for OUT/checkpoint.pt")
     parser.add_argument("--diagnose-out", default=None, help="JSON for --diagnose (default OUT/diagnostics.json)")
     parser.add_argument("--driver", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--reference-src", default=None, help=argparse.SUPPRESS)  # the driver's patched copy
     args = parser.parse_args()
     if args.driver:
         run_driver(args)
         return
-    out = Path(args.out).resolve()
-    if not args.diagnose:
-        out.mkdir(parents=True, exist_ok=True)
-        ensure_eval_tasks(out)
-    reexec_driver(ensure_interpreter(args.python), args.threads)
+    try:
+        start_driver(args)
+    except ValueError as error:  # not a checkout, a patch target moved, an interpreter without the packages
+        sys.exit(f"error: {error}")
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Whose fault is a collapse: the world model or the critic? Each checkpoint's model and critic along each
 checkpoint's own held-out meta-episodes.
 
-    .venv/bin/python benchmarks/critic_crosscheck.py results/mamba_fast_prn_s1/run \
+    .venv/bin/python experiments/collapse/critic_crosscheck.py results/mamba_fast_prn_s1/run \
         --out benchmarks/results/mamba_fast_prn_s1_critic_crosscheck.json
 
 Rolls the deterministic policy of every checkpoint named in --checkpoints (default best, latest) on the same
@@ -14,21 +14,18 @@ zero-return path near a good one points at the behaviour side; a reward head far
 from __future__ import annotations
 
 import argparse
-import sys
+import json
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mamba_rl.dreamer.dists import twohot_bins
+from mamba_rl.dreamer.dists import twohot_bins, twohot_mean
 from mamba_rl.dreamer.rssm import features
 from mamba_rl.evaluate import Policy
 from mamba_rl.load import load_policy
 from mamba_rl.run_setup import make_env
-
-sys.path.insert(0, str(Path(__file__).parent))
-from learning_diagnostics import emit, two_hot_mean  # noqa: E402
 
 READ_STEPS = (1, 50, 101, 151, 201, 251)  # early and late in each of PRN's three 100-step sub-episodes
 
@@ -62,7 +59,8 @@ def read_out(policy: Policy, episodes: dict[str, np.ndarray]) -> tuple[np.ndarra
                                          jax.random.PRNGKey(0))
     feat = features(states)  # [N, L, F]
     bins = twohot_bins(policy.agent.config.bins)
-    return two_hot_mean(world_model.reward_logits(feat), bins), two_hot_mean(critic.mlp(feat), bins)
+    return (np.asarray(twohot_mean(world_model.reward_logits(feat), bins)),
+            np.asarray(twohot_mean(critic.mlp(feat), bins)))
 
 
 def return_to_go(reward: np.ndarray, discount: float) -> np.ndarray:
@@ -106,7 +104,11 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the fresh tasks")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
-    emit(crosscheck(args.run_dir, args.checkpoints.split(","), args.tasks, args.seed), args.out)
+    report = crosscheck(args.run_dir, args.checkpoints.split(","), args.tasks, args.seed)
+    print(json.dumps(report, indent=2))
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(report, indent=2))
 
 
 if __name__ == "__main__":
