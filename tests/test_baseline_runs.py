@@ -203,3 +203,11 @@ def test_a_baseline_budget_between_iterations_says_where_it_ends(tmp_path):
     finally:
         learner.close()
     assert messages == ["--steps 2,000 = 1 iteration of 2,400 env steps: runs 2,400"]
+
+
+def test_train_with_a_baseline_preset_refuses_fields_it_does_not_read(tmp_path, capsys):
+    assert cli.main(["train", "--preset", "rl2", "--set", "deter=64", "--logdir", str(tmp_path / "a")]) == 2
+    assert "deter is not read by agent=rl2" in capsys.readouterr().err
+    assert cli.main(["train", "--preset", "rl2", "--set", "lr=1e-3", "--logdir", str(tmp_path / "b")]) == 2
+    assert "--set baseline.lr=..." in capsys.readouterr().err
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

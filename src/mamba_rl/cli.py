@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import errno
 import json
 import re
@@ -17,8 +18,8 @@ import threading
 from pathlib import Path
 
 from mamba_rl import sweep, sweep_eval
-from mamba_rl.config import (MAPPING_FIELDS, PRESETS, ConfigError, describe_fields, load_config_file, make_config,
-                             parse_overrides)
+from mamba_rl.config import (FIELDS, MAPPING_FIELDS, PRESETS, ConfigError, describe_fields, load_config_file,
+                             make_config, parse_overrides, unknown_field_message, validate)
 from mamba_rl.report import command as report_command
 from mamba_rl.runs.agents import agent_of
 
@@ -38,9 +39,9 @@ EPILOG_TRAIN = """examples:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from mamba_rl.runs.directory import check_run_dir, seed_run_dirs
-    from mamba_rl.runs.learner import TrainingDiverged
-    from mamba_rl.runs.loop import train, train_seeds
+    from mamba_rl.runs.directory import check_run_dir, seed_run_dirs  # the CLI starts without JAX
+    from mamba_rl.runs.learner import TrainingDiverged  # the CLI starts without JAX
+    from mamba_rl.runs.loop import train, train_seeds  # the CLI starts without JAX
 
     if args.help_config:
         return _print_help_config(args)
@@ -49,7 +50,7 @@ def _train(args: argparse.Namespace) -> int:
     if args.seeds is not None and args.seed is not None:
         raise ValueError("give --seed N (one run in LOGDIR) or --seeds A,B,... (LOGDIR/seed_N), not both")
     if args.wandb:
-        from mamba_rl.logger import WANDB_INSTALL_HINT, wandb_available
+        from mamba_rl.logger import WANDB_INSTALL_HINT, wandb_available  # numpy: the CLI starts without it
 
         if not wandb_available():
             print(f"error: --wandb {args.wandb} needs Weights & Biases: {WANDB_INSTALL_HINT}", file=sys.stderr)
@@ -103,7 +104,10 @@ def _overrides(args: argparse.Namespace) -> dict:
     """The config fields the command line gives: --config FILE, then --set on top, then --steps / --seed /
     --wandb."""
     overrides = load_config_file(args.config) if args.config else {}
-    set_values = parse_overrides(args.set or [])
+    try:
+        set_values = parse_overrides(args.set or [])
+    except ConfigError as error:
+        raise _baseline_hint(error, getattr(args, "preset", None)) from None
     for key, flag in (("env_id", "env"), ("preset", "preset"), ("steps", "steps"), ("seed", "seed"),
                       ("wandb", "wandb")):
         if key in set_values and getattr(args, flag, None) is not None:
@@ -129,8 +133,19 @@ def _requested_config(args: argparse.Namespace):
     overrides.pop("env_id", None)
     overrides.pop("preset", None)
     config = make_config(preset, env_id, overrides)
-    agent_of(config.agent).check_fields(config)
+    agent_of(config.agent).check_fields(config, given=overrides)  # e.g. --set deter=64 with --preset rl2
     return config
+
+
+def _baseline_hint(error: ConfigError, preset: str | None) -> ConfigError:
+    """An unknown field under a baseline preset is most likely one of its own hyperparameters: say how to set it."""
+    agent = agent_of(PRESETS[preset].get("agent", "dreamer")) if preset in PRESETS else None
+    unknown = re.match(r"unknown config field '([^']+)'", str(error))
+    if agent is None or not agent.reads_baseline or unknown is None:
+        return error
+    return ConfigError(f"unknown config field {unknown[1]!r}: with --preset {preset}, {agent.name}'s own "
+                       f"hyperparameters are set as baseline.NAME=VALUE, e.g. --set baseline.{unknown[1]}=... "
+                       f"(`mamba-rl train --preset {preset} --help-config` lists them)")
 
 
 def _first_given(*values):
@@ -141,11 +156,9 @@ def _resumed_budget(args: argparse.Namespace, overrides: dict, run_dirs: list[Pa
     """--resume: each config value the command line gives (--env, --preset, --config, --set, --seed, --wandb) must
     equal the one each run was saved with (a flag left out keeps it), so the run's own command line is accepted;
     only the step budget may change. Returns the new budget (None: keep the saved one)."""
-    import dataclasses
 
-    from mamba_rl.config import FIELDS, unknown_field_message, validate
-    from mamba_rl.envs.registry import canonical_id
-    from mamba_rl.run_setup import read_run_config
+    from mamba_rl.envs.registry import canonical_id  # the CLI starts without JAX
+    from mamba_rl.run_setup import read_run_config  # the CLI starts without JAX
 
     given = dict(overrides)
     env_id, preset = args.env or given.pop("env_id", None), args.preset or given.pop("preset", None)
@@ -185,9 +198,10 @@ def _resumed_budget(args: argparse.Namespace, overrides: dict, run_dirs: list[Pa
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from mamba_rl.evaluate import HELD_OUT_SEED, Policy, evaluate_policy
-    from mamba_rl.load import load_checkpoint
+    from mamba_rl.evaluate import HELD_OUT_SEED, Policy, evaluate_policy  # the CLI starts without JAX
+    from mamba_rl.load import load_checkpoint  # the CLI starts without JAX
 
+    # rich: the CLI starts without it
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     if args.out is not None and not args.show:
@@ -224,7 +238,7 @@ def _eval(args: argparse.Namespace) -> int:
                                "sub_returns": result.sub_returns.tolist()}, indent=2))  # [n][K]
     print(f"written to {out}")
     if args.show:
-        from mamba_rl.viz.policy_pictures import draw_policy_meta_episode
+        from mamba_rl.viz.policy_pictures import draw_policy_meta_episode  # JAX and matplotlib: only for --show
 
         out_dir = Path(args.out) if args.out else Path(args.run_dir) / "pictures"
         drawn = draw_policy_meta_episode(policy, out_dir, seed, name=f"meta_episode_{args.checkpoint}")
@@ -237,7 +251,7 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
-    from mamba_rl.plot import plot_runs
+    from mamba_rl.plot import plot_runs  # matplotlib: the CLI starts without it
 
     path, skipped = plot_runs(args.run_dirs, args.out)
     for label in skipped:
@@ -247,9 +261,9 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _print_summary(summary: dict, title: str) -> None:
-    from rich.console import Console
-    from rich.markup import escape
-    from rich.table import Table
+    from rich.console import Console  # rich: the CLI starts without it
+    from rich.markup import escape  # rich: the CLI starts without it
+    from rich.table import Table  # rich: the CLI starts without it
 
     table = Table(title=escape(title))
     table.add_column("return")
@@ -264,10 +278,10 @@ def _print_summary(summary: dict, title: str) -> None:
 
 
 def _envs(args: argparse.Namespace) -> int:
-    from rich.console import Console
-    from rich.table import Table
+    from rich.console import Console  # rich: the CLI starts without it
+    from rich.table import Table  # rich: the CLI starts without it
 
-    from mamba_rl.envs.registry import list_envs
+    from mamba_rl.envs.registry import list_envs  # the CLI starts without JAX
 
     if args.show is not None:
         return _show_meta_episode(args)
@@ -320,7 +334,7 @@ ENVS_NOTE = ("Any registered Gymnasium id whose env implements sample_task(rng) 
 
 def _show_meta_episode(args: argparse.Namespace) -> int:
     """`envs --show ID`: the picture of the scripted policy's meta-episode on one held-out task."""
-    from mamba_rl.viz.trajectories import draw_scripted_meta_episode
+    from mamba_rl.viz.trajectories import draw_scripted_meta_episode  # JAX and matplotlib: only for --show
 
     seed = 0 if args.seed is None else args.seed
     if args.output is not None and args.out is not None:
@@ -341,7 +355,7 @@ def _show_meta_episode(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     if args.reference_dir:
         return _bench_against_reference(args)
-    from mamba_rl.bench import run_throughput
+    from mamba_rl.bench import run_throughput  # the CLI starts without JAX
 
     run_throughput(Path(args.output), repeats=args.repeats, overrides=parse_overrides(args.set or []),
                    preset=args.preset, seed_counts=args.seeds)
@@ -510,7 +524,7 @@ def _grant_env_module_trust(args: argparse.Namespace) -> None:
     typed = [typed] if isinstance(typed, str) else list(typed or [])
     if not (getattr(args, "trust_env_module", False) or any(":" in env_id for env_id in typed)):
         return  # nothing to trust: the env stack (and JAX) stays unimported
-    from mamba_rl.envs.registry import trust_env_module, trust_every_env_module
+    from mamba_rl.envs.registry import trust_env_module, trust_every_env_module  # the CLI starts without JAX
 
     for env_id in typed:
         trust_env_module(env_id)

@@ -75,7 +75,7 @@ class Display:
         self._last_line = self._t0
         if self.mode == "bar":
             from rich import get_console  # only on a terminal (start-up time)
-            from rich.progress import Progress
+            from rich.progress import Progress  # as above
 
             console = self._console or get_console()
             self._progress = Progress(*bar_columns(console.width), console=console)
