@@ -299,3 +299,17 @@ def test_a_module_that_does_not_register_the_id_says_so(tmp_path, monkeypatch, c
     code = main(["train", "--env", "cwd_env_silent:Silent-v0", "--logdir", str(tmp_path / "run")])
     assert code == 2
     assert "did not register 'Silent-v0'" in capsys.readouterr().err
+
+
+def test_the_resume_command_is_printed_as_the_program_was_started(tmp_path, monkeypatch):
+    from mamba_rl.cli import invoked_as
+
+    program = tmp_path / "venv" / "bin" / "mamba-rl"
+    program.parent.mkdir(parents=True)
+    program.write_text("#!/bin/sh\n")
+    program.chmod(0o755)
+    monkeypatch.setenv("PATH", "/usr/bin:/bin")  # the venv not activated
+    assert invoked_as(str(program)) == str(program)
+    monkeypatch.setenv("PATH", f"{program.parent}:/usr/bin:/bin")
+    assert invoked_as(str(program)) == "mamba-rl"  # on the PATH: its plain name
+    assert invoked_as("/usr/lib/python3/site-packages/pytest") == "mamba-rl"

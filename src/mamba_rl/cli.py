@@ -11,6 +11,7 @@ import errno
 import json
 import re
 import shlex
+import shutil
 import signal
 import sys
 import textwrap
@@ -636,12 +637,24 @@ def _sigterm_interrupts():
         signal.signal(signal.SIGTERM, previous)
 
 
+def invoked_as(program: str | None = None) -> str:
+    """How to run this command again: `mamba-rl` where that name on the PATH is this program, else the path it was
+    started by (e.g. .venv/bin/mamba-rl, when the venv is not activated)."""
+    program = sys.argv[0] if program is None else program
+    if Path(program).name != "mamba-rl":  # python -m mamba_rl.cli, or called from Python: the usual name
+        return "mamba-rl"
+    found = shutil.which("mamba-rl")
+    if found is not None and Path(found).resolve() == Path(program).resolve():
+        return "mamba-rl"
+    return program
+
+
 def _interrupted(interrupt: KeyboardInterrupt, args: argparse.Namespace, argv: list[str]) -> str:
     """The line an interrupted command ends with; for training, the step reached and the command that resumes."""
     if args.command not in ("train", "sweep"):
         return "interrupted"
     again = argv + (["--resume"] if args.command == "train" and "--resume" not in argv else [])
-    command = shlex.join(["mamba-rl", *again])
+    command = shlex.join([invoked_as(), *again])
     if hasattr(interrupt, "env_steps"):  # train.TrainingInterrupted: `latest` was saved at that step
         return f"interrupted at step {interrupt.env_steps}; resume with: {command}"
     if args.command == "sweep":
