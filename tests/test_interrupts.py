@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from mamba_rl.checkpoint import Checkpointer
-from mamba_rl.cli import main
+from mamba_rl.cli import invoked_as, main
 from mamba_rl.runs.loop import RunLoop
 from mamba_rl.runs.signals import StopRequested, StopSignals
 
@@ -127,8 +127,9 @@ def test_sigint_to_a_real_process_after_its_first_checkpoint(tmp_path):
     assert process.returncode == 130, err
     assert "Traceback" not in err
     last = err.strip().splitlines()[-1]
+    program = invoked_as(str(script)) if script.exists() else "mamba-rl"  # the venv's path when it is off PATH
     assert last.startswith("interrupted at step ") and last.endswith(
-        f"; resume with: {shlex.join(['mamba-rl', *train_argv(run_dir), '--resume'])}")
+        f"; resume with: {shlex.join([program, *train_argv(run_dir), '--resume'])}")
     assert latest_step(run_dir) == int(last.split()[3].rstrip(";")) and not half_written(run_dir)
 
 

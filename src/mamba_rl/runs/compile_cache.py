@@ -1,5 +1,5 @@
 """JAX's persistent compilation cache for training runs: a resumed (or repeated) run on the same machine finds its
-update already compiled instead of compiling it again (~1 min for the PRN update on 2 CPU cores)."""
+update already compiled instead of compiling it again (what it saves: docs/results.md, "Speed")."""
 
 from __future__ import annotations
 

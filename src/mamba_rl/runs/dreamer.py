@@ -117,9 +117,9 @@ def check_budget(config: Config, num_envs: int, meta_episode_length: int, num_su
 
 def compile_ahead(fn, args: tuple, compiled: set, display: Display) -> None:
     """Compile the jitted update `fn` for these argument shapes before its first call, then hand the compiler's
-    freed memory back to the OS. XLA's compiler leaves ~0.7 GB of freed heap that glibc keeps, and the update's
-    ~1 GB of temporaries would come on top of it: on PRN this is a peak of 2.6 GB against 1.9 GB. The jitted call
-    that follows finds the executable in JAX's compilation cache."""
+    freed memory back to the OS: glibc keeps the heap XLA's compiler frees, and the update's temporaries would come
+    on top of it (the peak it saves: docs/results.md, "Memory"). The jitted call that follows finds the executable
+    in JAX's compilation cache."""
     signature = (id(fn), tuple((np.shape(x), str(getattr(x, "dtype", ""))) for x in jax.tree_util.tree_leaves(args)))
     if signature in compiled or not hasattr(fn, "lower"):  # a plain function (tests) has nothing to compile
         return
