@@ -24,6 +24,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from mamba_rl.baselines import RL2Config, VariBADConfig, train_rl2, train_varibad  # noqa: E402
+from mamba_rl.baselines.trainer import sub_episode_means  # noqa: E402
 from mamba_rl.config import Config  # noqa: E402
 
 from learning import scripted_returns  # noqa: E402  (beside this file)
@@ -31,15 +32,6 @@ from learning import scripted_returns  # noqa: E402  (beside this file)
 PAPER_PRN = {"rl2": 239.0, "varibad": 218.0}  # the MAMBA paper's Table 1 on PRN (10-15M frames)
 TARGET = 180.0  # within 20M env steps
 
-
-
-def sub_means(row: dict) -> list[float]:
-    """The mean held-out return of each sub-episode, from an evaluation row (eval/sub1_mean, eval/sub2_mean, ...)."""
-    means, k = [], 1
-    while f"eval/sub{k}_mean" in row:
-        means.append(row[f"eval/sub{k}_mean"])
-        k += 1
-    return means
 
 def plot(curve: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
@@ -80,7 +72,7 @@ def main() -> None:
         if "eval/return_mean" in row:
             print(f"{row['step']:>11,} steps  {row['wall_time']:7.0f} s  held-out return "
                   f"{row['eval/return_mean']:6.1f} +- {row['eval/return_std']:5.1f}  "
-                  f"sub-episodes {[round(x, 1) for x in sub_means(row)]}", flush=True)
+                  f"sub-episodes {[round(x, 1) for x in sub_episode_means(row)]}", flush=True)
 
     started = time.strftime("%Y-%m-%d %H:%M")
     result = train("PRN", args.steps, seed=args.seed, config=config, eval_every_steps=args.eval_every,
@@ -95,7 +87,7 @@ def main() -> None:
         "wall_clock_s": [e["wall_time"] for e in evaluations],
         "return_mean": [e["eval/return_mean"] for e in evaluations],
         "return_std": [e["eval/return_std"] for e in evaluations],
-        "sub_means": [sub_means(e) for e in evaluations],
+        "sub_means": [sub_episode_means(e) for e in evaluations],
         "task_set_hash": evaluations[-1]["task_set_hash"],
         "best_return_mean": max(e["eval/return_mean"] for e in evaluations),
         "steps_per_s_overall": last["step"] / last["wall_time"],

@@ -35,7 +35,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from mamba_rl.baselines import VariBAD, VariBADConfig, train_agent  # noqa: E402
 from mamba_rl.baselines.held_out import HeldOutEvaluator  # noqa: E402
 from mamba_rl.baselines.run import BASELINE_ENV_DEFAULTS  # noqa: E402
-from mamba_rl.baselines.trainer import resolve_functional_env  # noqa: E402
+from mamba_rl.baselines.trainer import resolve_functional_env, sub_episode_means  # noqa: E402
 from mamba_rl.envs.meta import MetaEpisodeFn  # noqa: E402
 from mamba_rl.envs.families.rooms.policy import rooms_reference_policy, rooms_reference_policy_init  # noqa: E402
 
@@ -44,15 +44,6 @@ PAPER_ROOMS4 = {"varibad": 14.1, "varibad_local": 88.1, "mamba": 136.7}  # the M
 GRID_WORLD = BASELINE_ENV_DEFAULTS["varibad"]["Rooms"]  # what `--preset varibad` trains on Rooms
 COLOURS = {"varibad": "tab:blue", "varibad_local": "tab:orange"}
 
-
-
-def sub_means(row: dict) -> list[float]:
-    """The mean held-out return of each sub-episode, from an evaluation row (eval/sub1_mean, eval/sub2_mean, ...)."""
-    means, k = [], 1
-    while f"eval/sub{k}_mean" in row:
-        means.append(row[f"eval/sub{k}_mean"])
-        k += 1
-    return means
 
 def reference_return(meta_fn: MetaEpisodeFn, episodes: int) -> float:
     """Mean held-out return of the scripted Rooms policy, scored by the baselines' own held-out rollout."""
@@ -130,7 +121,7 @@ def main() -> None:
             "wall_clock_s": [e["wall_time"] for e in evaluations],
             "return_mean": [e["eval/return_mean"] for e in evaluations],
             "return_std": [e["eval/return_std"] for e in evaluations],
-            "sub_means": [sub_means(e) for e in evaluations],
+            "sub_means": [sub_episode_means(e) for e in evaluations],
             "best_return_mean": max(e["eval/return_mean"] for e in evaluations),
             "steps_per_s_overall": last["step"] / last["wall_time"],
         }

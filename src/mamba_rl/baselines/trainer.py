@@ -144,6 +144,15 @@ def _evaluation_row(scores, env_steps: int, wall_time: float) -> dict[str, Any]:
             "task_set_hash": summary["task_set_hash"]}
 
 
+def sub_episode_means(row: dict[str, Any]) -> list[float]:
+    """The mean held-out return of each sub-episode, from an evaluation row (eval/sub1_mean, eval/sub2_mean, ...)."""
+    means, k = [], 1
+    while f"eval/sub{k}_mean" in row:
+        means.append(row[f"eval/sub{k}_mean"])
+        k += 1
+    return means
+
+
 def _iteration_rows(metrics: dict[str, Any], chunk: int, done: int, steps_per_iteration: int,
                     wall_time: float) -> list[dict[str, Any]]:
     """One row per iteration of a chunk: metrics {name: [chunk]} after `done` earlier iterations."""
