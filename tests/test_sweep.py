@@ -206,7 +206,7 @@ def test_pool_backend_with_two_workers(sweep_env, tmp_path, sequential_sweep):
 
 @pytest.mark.slow
 def test_ray_backend_on_a_local_instance(sweep_env, tmp_path, sequential_sweep):
-    pytest.importorskip("ray", reason="Ray is not a test dependency (pip install 'mamba-rl[cluster]')")
+    pytest.importorskip("ray", reason="Ray is missing: the test extra brings it (pip install -e '.[test]')")
     out = tmp_path / "ray"
     result = sweep_command(sweep_env, out, "--backend", "ray", "--ray", "auto", "--ray-cpus", "1", "--no-estimate")
     assert result.returncode == 0, result.report
