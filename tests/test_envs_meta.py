@@ -258,3 +258,17 @@ def test_an_id_in_another_case_names_its_env_and_a_near_miss_is_suggested():
     assert len(str(error.value)) < 700  # the aliases, not every id twice
     with pytest.raises(ValueError, match=r"'NoSuchEnv-v9'\. Known: PRN, "):
         make_functional("NoSuchEnv-v9")
+
+
+@pytest.mark.parametrize("program", [
+    "import gymnasium as gym, mamba_rl; env = gym.make('mamba_rl/PRN-v0')",
+    "import gymnasium as gym; env = gym.make('mamba_rl:mamba_rl/Rooms3-v0')",
+    "import sys, mamba_rl; assert 'jax' not in sys.modules and 'gymnasium' not in sys.modules",
+])
+def test_import_mamba_rl_registers_the_gymnasium_ids_for_a_gymnasium_user(program):
+    """In a fresh interpreter: after Gymnasium, `import mamba_rl` registers the ids; alone, it loads neither."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]

@@ -7,11 +7,15 @@ Python API:
     evaluate_policy(policy, episodes=1000, seed=...) -> EvalResult (.returns, .sub_returns, .summary())
 
 The names are imported on first use (PEP 562), so that `import mamba_rl` (and `mamba-rl --help`) does not load JAX.
+Where Gymnasium is imported already, `import mamba_rl` registers the environments' Gymnasium ids (`mamba_rl/PRN-v0`,
+...), so that `import gymnasium as gym, mamba_rl; gym.make("mamba_rl/PRN-v0")` and
+`gym.make("mamba_rl:mamba_rl/PRN-v0")` work; otherwise `import mamba_rl.envs` registers them.
 """
 
 from __future__ import annotations
 
 import importlib
+import sys
 from typing import Any
 
 __version__ = "0.1.0"
@@ -37,3 +41,7 @@ def __getattr__(name: str) -> Any:
 
 def __dir__() -> list[str]:
     return sorted(list(globals()) + list(_HOMES))
+
+
+if "gymnasium" in sys.modules:  # a Gymnasium user (gym.make("mamba_rl:...") imports this module): the ids, now
+    importlib.import_module("mamba_rl.envs")
