@@ -313,3 +313,20 @@ def test_the_resume_command_is_printed_as_the_program_was_started(tmp_path, monk
     monkeypatch.setenv("PATH", f"{program.parent}:/usr/bin:/bin")
     assert invoked_as(str(program)) == "mamba-rl"  # on the PATH: its plain name
     assert invoked_as("/usr/lib/python3/site-packages/pytest") == "mamba-rl"
+
+
+def test_output_to_a_file_keeps_whole_lines_and_a_closed_pipe_is_no_traceback(tmp_path, monkeypatch):
+    from mamba_rl.console import FILE_WIDTH, output_console
+
+    monkeypatch.delenv("COLUMNS", raising=False)
+    console = output_console()  # pytest's stdout is not a terminal
+    assert console.width == FILE_WIDTH and console.soft_wrap
+    line = "latest 1.11 (env step 6,000) " * 6  # ~170 characters: rich would cut it at 80 columns
+    with console.capture() as captured:
+        console.print(line)
+    assert captured.get().rstrip("\n") == line  # one line, not cut
+    script = Path(sys.executable).parent / "mamba-rl"
+    command = [str(script)] if script.exists() else [sys.executable, "-m", "mamba_rl.cli"]
+    done = subprocess.run(" ".join(command + ["envs"]) + " | head -n 1", shell=True, capture_output=True, text=True,
+                          timeout=120)
+    assert done.stdout.strip() == "mamba-rl environments" and "Traceback" not in done.stderr, done.stderr

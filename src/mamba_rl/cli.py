@@ -9,6 +9,7 @@ import contextlib
 import dataclasses
 import errno
 import json
+import os
 import re
 import shlex
 import shutil
@@ -21,6 +22,7 @@ from pathlib import Path
 from mamba_rl import sweep, sweep_eval
 from mamba_rl.config import (FIELDS, MAPPING_FIELDS, PRESETS, ConfigError, describe_fields, load_config_file,
                              make_config, parse_overrides, unknown_field_message, validate)
+from mamba_rl.console import output_console
 from mamba_rl.report import command as report_command
 from mamba_rl.runs.agents import agent_of
 
@@ -262,11 +264,10 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _print_summary(summary: dict, title: str) -> None:
-    from rich.console import Console  # rich: the CLI starts without it
     from rich.markup import escape  # rich: the CLI starts without it
     from rich.table import Table  # rich: the CLI starts without it
 
-    table = Table(title=escape(title))
+    table = Table(title=escape(title), min_width=len(title))  # the title on one line
     table.add_column("return")
     table.add_column("mean", justify="right")
     table.add_column("std", justify="right")
@@ -275,11 +276,10 @@ def _print_summary(summary: dict, title: str) -> None:
     while f"sub{k}_mean" in summary:
         table.add_row(f"sub-episode {k}", f"{summary[f'sub{k}_mean']:.2f}", f"{summary[f'sub{k}_std']:.2f}")
         k += 1
-    Console().print(table)
+    output_console().print(table)
 
 
 def _envs(args: argparse.Namespace) -> int:
-    from rich.console import Console  # rich: the CLI starts without it
     from rich.table import Table  # rich: the CLI starts without it
 
     from mamba_rl.envs.registry import list_envs  # the CLI starts without JAX
@@ -292,7 +292,7 @@ def _envs(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(rows, indent=2, default=str))
         return 0
-    console = Console()
+    console = output_console()
     if console.width >= WIDE_TABLE_COLUMNS:
         table = Table(title="mamba-rl environments")
         table.add_column("id", no_wrap=True)
@@ -601,6 +601,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt as interrupt:
         print(_interrupted(interrupt, args, argv), file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader went away (`mamba-rl envs | head`): stop quietly, as a Unix tool does
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # the flush at exit then has nowhere to fail
+        return 141
     except Exception as error:
         if isinstance(error, OSError) and error.errno in _PATH_ERRNOS:
             print(f"error: {error.filename or 'a path'}: {error.strerror}; choose a shorter or plainer path",

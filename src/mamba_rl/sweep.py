@@ -58,6 +58,7 @@ from typing import Any
 
 from mamba_rl.atomic_file import write_atomically
 from mamba_rl.config import PRESETS, Config, ConfigError, make_config, parse_overrides
+from mamba_rl.console import output_console
 from mamba_rl.runs.agents import agent_of
 
 PLAN_FILE = "sweep_plan.json"
@@ -670,9 +671,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run_command(args: argparse.Namespace) -> int:
     """`mamba-rl sweep`: plan, print, run; 0 when every run is done, 1 when one failed or was blocked, 2 for
     bad input (ConfigError / ValueError propagate to the command line, which prints them)."""
-    from rich.console import Console  # rich: the CLI starts without it
 
-    console = Console()
+    console = output_console()
     overrides = parse_overrides(args.set or [])
     runs = plan_sweep(args.env, args.preset, args.seeds, args.steps, args.out, overrides)
     to_do = [run for run in runs if run.to_do]

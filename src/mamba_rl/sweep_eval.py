@@ -32,6 +32,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from mamba_rl.console import output_console
 from mamba_rl.sweep import PLAN_FILE, positive_int, env_dir_name, last_line, write_json
 
 RUN_FILE = "eval_sweep.json"
@@ -294,13 +295,12 @@ def evaluate_sweep(directory: str | Path, episodes: int = 1000, checkpoints: Seq
                    force: bool = False, console=None, progress: bool = True) -> dict[str, Any]:
     """Score every run of `directory`, write RUN/eval_sweep.json and DIR/sweep_eval.json; returns the latter's
     record. Raises FileNotFoundError for a missing directory or one holding no runs."""
-    from rich.console import Console  # rich: the CLI starts without it
     from rich.progress import (  # rich: the CLI starts without it
         BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn)
 
     from mamba_rl.evaluate import HELD_OUT_SEED  # the CLI starts without JAX
 
-    console = console or Console()
+    console = console or output_console()
     sweep_dir = Path(directory)
     run_dirs = find_runs(sweep_dir)
     rows, skipped = [], []
@@ -399,9 +399,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run_command(args: argparse.Namespace) -> int:
     """`mamba-rl evaluate-sweep`: 0 when every run was scored and every group averaged, 1 when something was
     skipped; a missing or empty DIR raises FileNotFoundError (the command line prints it and exits 2)."""
-    from rich.console import Console  # rich: the CLI starts without it
 
-    console = Console()
+    console = output_console()
     summary = evaluate_sweep(args.dir, args.episodes, args.checkpoints, args.force, console,
                              progress=not args.no_progress)
     print_groups(summary, console)
