@@ -227,3 +227,16 @@ def test_bad_steps_value_is_an_argparse_error(capsys):
         main(["train", "--steps", "lots", "--logdir", "x"])
     assert info.value.code == 2
     assert "expected an integer" in capsys.readouterr().err
+
+
+def test_eval_on_a_sweep_directory_names_its_runs_and_the_sweep_command(tmp_path, capsys):
+    for preset in ("mamba", "rl2"):
+        run = tmp_path / "sweep" / "PRN" / preset / "seed_0"
+        run.mkdir(parents=True)
+        (run / "config.json").write_text("{}")
+    (tmp_path / "sweep" / "sweep_plan.json").write_text("{}")
+    assert main(["eval", str(tmp_path / "sweep" / "PRN" / "rl2")]) == 2
+    err = capsys.readouterr().err
+    assert "holds 1 run (seed_0/)" in err and f"evaluate-sweep {tmp_path / 'sweep'}`" in err
+    assert main(["eval", str(tmp_path / "sweep")]) == 2
+    assert "holds 2 runs (PRN/mamba/seed_0/, PRN/rl2/seed_0/)" in capsys.readouterr().err

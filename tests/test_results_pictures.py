@@ -208,3 +208,14 @@ def test_wandb_missing_names_the_pip_command(tmp_path, monkeypatch, capsys):
     assert main(["train", "--wandb", "proj", "--logdir", str(tmp_path / "run")]) == 2
     assert "pip install 'mamba-rl[wandb]'" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_plot_of_a_sweep_directory_plots_its_runs_by_preset_and_seed(tmp_path):
+    from mamba_rl.plot import runs_in
+
+    for preset in ("mamba", "rl2"):
+        write_metrics(tmp_path / "sweep" / "PRN" / preset / "seed_0", [(1000, 3.0), (2000, 9.0)])
+    runs = runs_in(tmp_path / "sweep")
+    assert run_labels(runs) == ["mamba/seed_0", "rl2/seed_0"]
+    path, skipped = plot_runs([tmp_path / "sweep"])
+    assert path == tmp_path / "sweep" / "PRN" / "learning_curves.png" and path.is_file() and skipped == []

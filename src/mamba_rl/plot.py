@@ -66,15 +66,24 @@ def default_output(run_dirs: list[Path]) -> Path:
     return Path(os.path.commonpath([os.path.abspath(d) for d in run_dirs])) / CURVES_FILE
 
 
+def runs_in(directory: Path) -> list[Path]:
+    """A run directory itself, or the runs under a sweep's (or a --seeds run's) directory; FileNotFoundError when
+    there is neither."""
+    if (directory / METRICS_FILE).is_file():
+        return [directory]
+    below = sorted(path.parent for path in directory.rglob(METRICS_FILE)) if directory.is_dir() else []
+    if not below:
+        raise FileNotFoundError(f"{directory} has no {METRICS_FILE}, nor runs below it: pass run directories "
+                                f"written by `mamba-rl train --logdir` (or a sweep's directory)")
+    return below
+
+
 def plot_runs(run_dirs: list[str | Path], out: str | Path | None = None, dpi: int = 100) -> tuple[Path, list[str]]:
     """Draw the learning curves of `run_dirs` into one PNG (default: `default_output`); returns its path and the
-    runs left out because they have no evaluation yet. FileNotFoundError for a directory without metrics.jsonl;
+    runs left out because they have no evaluation yet. A sweep's directory stands for its runs (labelled by their
+    paths' differing tails: preset/seed_N). FileNotFoundError for a directory without metrics.jsonl or runs below;
     ValueError when no run has an evaluation."""
-    run_dirs = [Path(d) for d in run_dirs]
-    for run_dir in run_dirs:
-        if not (run_dir / METRICS_FILE).is_file():
-            raise FileNotFoundError(f"{run_dir} has no {METRICS_FILE}: pass run directories written by "
-                                    f"`mamba-rl train --logdir`")
+    run_dirs = [run for d in run_dirs for run in runs_in(Path(d))]
     runs = [RunCurves(d, label) for d, label in zip(run_dirs, run_labels(run_dirs))]
     skipped = [run.label for run in runs if len(run.eval_steps) == 0]
     runs = [run for run in runs if len(run.eval_steps)]

@@ -21,6 +21,14 @@ def read_run_config(run_dir: str | Path) -> Config:
     """The config a run directory was trained with (its config.json); clear errors for a missing or damaged one."""
     path = Path(run_dir) / "config.json"
     if not path.is_file():
+        below = runs_below(run_dir)
+        if below:  # a sweep, or a --seeds run's LOGDIR: name the runs in it
+            shown = ", ".join(f"{run.relative_to(run_dir)}/" for run in below[:6]) + (", ..." if len(below) > 6 else "")
+            sweeps = [d for d in (Path(run_dir), *Path(run_dir).parents) if (d / "sweep_plan.json").is_file()]
+            whole = f"; score the whole sweep with `mamba-rl evaluate-sweep {sweeps[0]}`" if sweeps else ""
+            raise FileNotFoundError(f"{run_dir} is not a run directory but holds {len(below)} "
+                                    f"run{'s' * (len(below) > 1)} ({shown}): give one of them (e.g. {below[0]})"
+                                    f"{whole}")
         raise FileNotFoundError(f"{run_dir} is not a mamba-rl run directory (no config.json); pass the --logdir "
                                 f"of a `mamba-rl train` run")
     try:
@@ -28,6 +36,15 @@ def read_run_config(run_dir: str | Path) -> Config:
     except (ValueError, TypeError, RecursionError) as error:  # not JSON, nested absurdly deep, or not a config
         raise ConfigError(f"{path} is damaged or not a mamba-rl config ({error}); restore it, or start the run "
                           f"anew in another --logdir") from None
+
+
+def runs_below(directory: str | Path, depth: int = 4) -> list[Path]:
+    """The run directories (those with a config.json) under `directory`, up to `depth` levels down, sorted."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        return []
+    return sorted(path.parent for level in range(1, depth + 1)
+                  for path in directory.glob("/".join(["*"] * level) + "/config.json"))
 
 
 def build_agent(config: Config, env: VectorMetaEnv | None = None) -> DreamerAgent:
