@@ -50,6 +50,8 @@ def test_resume_accepts_the_original_command_line(tmp_path, trained, capsys):
     assert main(["train", "--logdir", str(run_dir), "--resume", "--env", "mamba_rl/PRN-v0"]) == 0  # the same env
     assert main(["train", "--config", str(run_dir / "config.json"), "--logdir", str(run_dir), "--resume"]) == 0
     assert len(trained) == 4
+    # the final evaluation's task count, and why `eval` prints another number
+    assert "on 1 held-out tasks, eval_tasks; `mamba-rl eval` scores 1,000 by default" in capsys.readouterr().out
 
 
 def test_resume_refuses_a_differing_flag_with_one_line_per_field(tmp_path, trained, capsys):

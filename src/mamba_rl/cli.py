@@ -26,6 +26,7 @@ from mamba_rl.console import output_console
 from mamba_rl.report import command as report_command
 from mamba_rl.runs.agents import agent_of
 
+EVAL_EPISODES = 1000  # `eval`'s held-out tasks by default: the paper's protocol
 MAX_EVAL_EPISODES = 100_000  # ~1 h of PRN evaluation here; the task set is drawn whole, so 1e12 would not fit
 DEFAULT_PICTURES_DIR = "runs/pictures"  # where `envs --show` writes unless told (runs/ is where runs go)
 
@@ -101,6 +102,9 @@ def _print_final_evaluations(args: argparse.Namespace, summaries: list[dict], ru
               f"{max(returns):.2f})")
     print(f"run written to {args.logdir}" if args.seeds is None else
           f"runs written to {', '.join(str(d) for d in run_dirs)}")
+    if summaries and summaries[0]["episodes"] != EVAL_EPISODES:  # why `eval` will print another number
+        print(f"(the final evaluation above is on {summaries[0]['episodes']:,} held-out tasks, eval_tasks; "
+              f"`mamba-rl eval` scores {EVAL_EPISODES:,} by default, so its mean differs)")
 
 
 def _overrides(args: argparse.Namespace) -> dict:
@@ -429,7 +433,8 @@ def _add_eval_parser(sub) -> None:
                                    " mean +- std of the total and per-sub-episode returns; writes a JSON file.")
     e.add_argument("run_dir", help="a run directory written by `mamba-rl train`")
     e.add_argument("--checkpoint", choices=("best", "latest"), default="best", help="which checkpoint (best)")
-    e.add_argument("--episodes", type=_int, default=1000, help="held-out tasks, one meta-episode each (1000)")
+    e.add_argument("--episodes", type=_int, default=EVAL_EPISODES,
+                   help=f"held-out tasks, one meta-episode each ({EVAL_EPISODES})")
     e.add_argument("--seed", type=_seed, default=None,
                    help="seed of the held-out task set (default: the fixed set used during training)")
     e.add_argument("--output", default=None, help="JSON file to write (default RUN_DIR/eval_CHECKPOINT.json, with "
