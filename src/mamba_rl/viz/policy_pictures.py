@@ -29,7 +29,7 @@ from mamba_rl.envs.meta import augment_observation
 from mamba_rl.envs.observations import IMAGE_KEY
 from mamba_rl.envs.families import family_specs
 from mamba_rl.envs.family import FamilySpec, load_target
-from mamba_rl.envs.registry import canonical_id, family_of, make_functional, make_vector
+from mamba_rl.envs.registry import alias_of, canonical_id, family_of, make_functional, make_vector
 from mamba_rl.evaluate import HELD_OUT_SEED, Policy
 from mamba_rl.run_setup import make_env
 from mamba_rl.viz.trajectories import plot_meta_episode, scripted_family
@@ -159,7 +159,7 @@ def _physics_meta_episode(policy: Policy, gym_id: str, family: FamilySpec, task_
         rendered = _render(inner) if family.trained_render else None
     finally:
         env.close()
-    return {"kind": "physics", "env_id": config.env_id, "gym_id": gym_id, "inner": inner, "task": task,
+    return {"kind": "physics", "env_id": alias_of(gym_id), "gym_id": gym_id, "inner": inner, "task": task,
             "paths": paths, "sub_episode_returns": sub_returns, "return": float(sub_returns.sum()),
             "frames": None if frames is None else np.stack(frames), "rendered": rendered}
 

@@ -29,7 +29,7 @@ from mamba_rl.envs.core import FunctionalEnv, jax_key_from_rng, to_numpy_tree
 from mamba_rl.envs.family import FamilySpec, ScriptedPicture, load_target
 from mamba_rl.envs.families import family_specs
 from mamba_rl.envs.meta import augment_observation
-from mamba_rl.envs.registry import canonical_id, family_of, make_functional
+from mamba_rl.envs.registry import alias_of, canonical_id, family_of, make_functional
 
 SUB_EPISODE_COLOURS = (
     "tab:red", "tab:green", "tab:blue", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan",
@@ -160,7 +160,7 @@ def plot_meta_episode(episode: dict[str, Any], path: str | Path, dpi: int = 80, 
         label = f"sub-episode {k + 1}: return {episode['sub_episode_returns'][k]:.1f}"
         draw_sub_episode_path(axes, trail, k, num_sub_episodes, label)
     axes.set_aspect("equal")
-    axes.set_title(f"{episode['env_id']}, {who}: return {episode['return']:.1f}", fontsize=10)
+    axes.set_title(f"{alias_of(canonical_id(episode['env_id']))}, {who}: return {episode['return']:.1f}", fontsize=10)
     axes.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=min(num_sub_episodes, 3), fontsize=8,
                 frameon=False)
     path = Path(path)
@@ -179,7 +179,8 @@ def draw_scripted_meta_episode(env_id: str, seed: int, path: str | Path) -> dict
         raise ValueError(f"no scripted reference policy for environment id {env_id!r}; ids with one (and their "
                          f"mamba_rl/...-v0 ids, see `mamba-rl envs`): {', '.join(aliases)}")
     if family.picture is not None:
-        return load_target(family.picture)(canonical_id(env_id), seed, Path(path))
+        gym_id = canonical_id(env_id)
+        return load_target(family.picture)(gym_id, seed, Path(path), name=alias_of(gym_id))
     episode = scripted_meta_episode(env_id, seed=seed)
     return {"path": plot_meta_episode(episode, path), "seed": seed, "return": episode["return"],
             "sub_episode_returns": episode["sub_episode_returns"]}

@@ -69,10 +69,11 @@ def run_meta_episode(seed: int) -> dict[str, Any]:
     }
 
 
-def draw(env_id: str, seed: int, path: Path) -> dict[str, Any]:
-    """Run and draw the scripted meta-episode of held-out task ``seed``; save the PNG at ``path``."""
+def draw(env_id: str, seed: int, path: Path, name: str | None = None) -> dict[str, Any]:
+    """Run and draw the scripted meta-episode of held-out task ``seed``; save the PNG at ``path``, titled ``name``
+    (the id's alias; default ``env_id``)."""
     episode = run_meta_episode(seed)
-    path = draw_episode(episode, env_id, path, who="scripted policy (stands)")
+    path = draw_episode(episode, name or env_id, path, who="scripted policy (stands)")
     return {"path": path, "seed": seed, "return": float(episode["sub_episode_returns"].sum()),
             "sub_episode_returns": episode["sub_episode_returns"].tolist()}
 

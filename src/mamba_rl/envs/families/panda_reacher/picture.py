@@ -20,9 +20,10 @@ from mamba_rl.envs.families.panda_reacher.env import GOAL_CENTRE, GOAL_CIRCLE_RA
 from mamba_rl.viz.trajectories import TASK_COLOUR, draw_sub_episode_path
 
 
-def draw(env_id: str, seed: int, path: Path, dpi: int = 80) -> dict[str, Any]:
+def draw(env_id: str, seed: int, path: Path, dpi: int = 80, name: str | None = None) -> dict[str, Any]:
     """Run the reference policy for one meta-episode on the goal drawn from ``np.random.default_rng(seed)``
-    and save its picture at ``path``; returns ``{"path", "seed", "return", "sub_episode_returns"}``."""
+    and save its picture at ``path``, titled ``name`` (the id's alias; default ``env_id``); returns ``{"path",
+    "seed", "return", "sub_episode_returns"}``."""
     env = PandaReacher()
     try:
         goal = sample_goal(np.random.default_rng(seed))
@@ -30,7 +31,7 @@ def draw(env_id: str, seed: int, path: Path, dpi: int = 80) -> dict[str, Any]:
     finally:
         env.close()
     sub_episode_returns = [float(r) for r in episode["rewards"].sum(-1)]
-    path = draw_episode(env_id, goal, env.goal_radius, list(episode["positions"]), sub_episode_returns,
+    path = draw_episode(name or env_id, goal, env.goal_radius, list(episode["positions"]), sub_episode_returns,
                         episode["final_observation"], path, dpi=dpi)
     return {"path": path, "seed": seed, "return": float(sum(sub_episode_returns)),
             "sub_episode_returns": sub_episode_returns}

@@ -72,13 +72,14 @@ def scripted_reacher_meta_episode(env_id: str, seed: int) -> dict[str, Any]:
     return episode
 
 
-def draw(env_id: str, seed: int, path: Path) -> dict[str, Any]:
-    """Run and draw ``env_id``'s scripted meta-episode on held-out task ``seed``; save a PNG at ``path``.
+def draw(env_id: str, seed: int, path: Path, name: str | None = None) -> dict[str, Any]:
+    """Run and draw ``env_id``'s scripted meta-episode on held-out task ``seed``; save a PNG at ``path``, titled
+    ``name`` (the id's alias; default ``env_id``).
 
     Returns ``{"path", "seed", "return", "sub_episode_returns"}``.
     """
     episode = scripted_reacher_meta_episode(env_id, seed)
-    path = draw_episode(episode, env_id, path)
+    path = draw_episode(episode, name or env_id, path)
     return {"path": path, "seed": seed, "return": episode["return"],
             "sub_episode_returns": [float(r) for r in episode["sub_episode_returns"]]}
 
