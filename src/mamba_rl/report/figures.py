@@ -129,7 +129,8 @@ def sub_episode_bars(sweep: Sweep, path: Path, checkpoint: str) -> Path | None:
         axes.legend(fontsize=7)
     for axes in axes_grid[len(panels):]:
         axes.set_visible(False)
-    figure.suptitle(f"return per sub-episode, {checkpoint} checkpoint (bar: mean over seeds, error bar: std)",
+    # two lines: one panel is 4.2 inches wide, too narrow for the title on one line (it was cut at both ends)
+    figure.suptitle(f"return per sub-episode, {checkpoint} checkpoint\n(bar: mean over seeds, error bar: std)",
                     fontsize=11)
     return _save(figure, path)
 
