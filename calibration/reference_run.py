@@ -182,7 +182,6 @@ def restore_agent(agent, checkpoint: dict) -> None:
 def run_driver(args) -> None:
     # the driver only: the project's interpreter, which runs the outer part (and the tests), has no torch
     import torch
-    from torch import distributions as torchd  # likewise
 
     warnings.filterwarnings("ignore", category=FutureWarning, message=r".*torch\.cuda\.amp.*")
     torch.set_num_threads(args.threads)
@@ -248,14 +247,7 @@ def run_driver(args) -> None:
         counters = {"real_env_steps": 0, "updates": 0, "collected_episodes": 0, "elapsed_s": 0.0,
                     "prefill_env_steps": 0}
         curve = []
-        random_actor = torchd.independent.Independent(
-            torchd.uniform.Uniform(torch.Tensor(acts.low).repeat(config.envs, 1),
-                                   torch.Tensor(acts.high).repeat(config.envs, 1)), 1)
-
-        def random_agent(obs, done, state):
-            action = random_actor.sample()
-            return {"action": action, "logprob": random_actor.log_prob(action)}, None
-
+        random_agent = reference_checkout.random_agent(tools, acts, config.envs)
         print(f"prefill: {config.prefill} random meta-episodes")
         prefill_tasks = [sample_task() for _ in range(config.prefill)]
         # is_eval=True as in dreamer.py: main, which also trims the in-memory replay to its last episode

@@ -187,6 +187,26 @@ def build_config(src: Path, tools, args, out: Path, sections_used=CONFIG_SECTION
     return config
 
 
+def random_agent(tools, action_space, num_envs: int):
+    """The reference's prefill policy for `num_envs` envs, as its dreamer.py main builds it: one-hot uniform
+    actions for a discrete action space, uniform in [low, high] otherwise."""
+    import torch  # only under the reference's interpreter
+    from torch import distributions as torchd  # likewise
+
+    if hasattr(action_space, "discrete"):  # as dreamer.py: main tells them apart
+        actor = tools.OneHotDist(torch.zeros(num_envs, action_space.shape[0]))
+    else:
+        actor = torchd.independent.Independent(
+            torchd.uniform.Uniform(torch.Tensor(action_space.low).repeat(num_envs, 1),
+                                   torch.Tensor(action_space.high).repeat(num_envs, 1)), 1)
+
+    def act(obs, done, state):
+        action = actor.sample()
+        return {"action": action, "logprob": actor.log_prob(action)}, None
+
+    return act
+
+
 def build_agent(dreamer, tools, config, logger, helper_env, train_eps, dataset_rng):
     acts = helper_env.action_space
     config.num_actions = acts.n if hasattr(acts, "n") else acts.shape[0]

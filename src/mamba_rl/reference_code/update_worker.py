@@ -57,7 +57,6 @@ def main() -> None:
     dreamer, parallel, tools = reference_checkout.import_reference()  # first, so that a broken copy is what fails
     import numpy as np  # after the reference's modules (which import it too), for the reason above
     import torch  # likewise
-    from torch import distributions as torchd  # likewise
 
     warnings.filterwarnings("ignore", category=FutureWarning, message=r".*torch\.cuda\.amp.*")
     torch.set_num_threads(args.threads)
@@ -73,18 +72,7 @@ def main() -> None:
         logger = reference_checkout.JsonLinesLogger(0, config.action_repeat, tmp / "log.jsonl")
         helper_env = dreamer.make_env(config, "train")
         envs = [parallel.Damy(dreamer.make_env(config, "train")) for _ in range(config.envs)]
-        acts = helper_env.action_space
-        if hasattr(acts, "discrete"):  # as dreamer.py: main tells them apart
-            random_actor = tools.OneHotDist(torch.zeros(config.envs, acts.shape[0]))
-        else:
-            random_actor = torchd.independent.Independent(
-                torchd.uniform.Uniform(torch.Tensor(acts.low).repeat(config.envs, 1),
-                                       torch.Tensor(acts.high).repeat(config.envs, 1)), 1)
-
-        def random_agent(obs, done, state):
-            action = random_actor.sample()
-            return {"action": action, "logprob": random_actor.log_prob(action)}, None
-
+        random_agent = reference_checkout.random_agent(tools, helper_env.action_space, config.envs)
         train_eps = collections.OrderedDict()
         tasks = [helper_env.sample_task() for _ in range(args.prefill)]
         tools.simulate(random_agent, envs, tasks, train_eps, config.traindir, logger, is_eval=False,
