@@ -192,10 +192,10 @@ def test_hyperx_preset_trains_resumes_and_anneals_over_the_budget(tmp_path, caps
 def test_a_baseline_budget_between_iterations_says_where_it_ends(tmp_path):
     from types import SimpleNamespace
 
-    from mamba_rl.baselines.learner import BaselineLearner
+    from mamba_rl.baselines.learner import run_learner
 
     config = make_config("rl2", "PRN", {"steps": 2000, "baseline": {"num_tasks": 8, "num_minibatches": 4}})
-    learner = BaselineLearner(config, tmp_path, resuming=False)
+    learner = run_learner(config, tmp_path, resuming=False)
     messages = []
     try:
         learner.start(SimpleNamespace(message=messages.append), lambda: None)

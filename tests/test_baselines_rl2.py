@@ -37,6 +37,19 @@ def test_rl2_trains_on_prn_end_to_end_with_finite_metrics():
     assert jax.tree_util.tree_all(jax.tree_util.tree_map(lambda x: bool(jnp.isfinite(x).all()), result.params))
 
 
+def test_train_agent_stops_on_its_wall_clock_budget_with_a_final_evaluation():
+    # the in-memory run loop: max_seconds=0 ends after the first chunk, which the final evaluation then scores
+    rows = []
+    result = train_rl2("PRN", total_steps=10 * 8 * 300, seed=0, num_tasks=8, eval_episodes=4, iterations_per_call=2,
+                       max_seconds=0.0, eval_every_steps=10**9, log_fn=rows.append,
+                       config=RL2Config().replace(num_minibatches=4))
+    assert [r["step"] for r in result.history] == [2_400, 4_800]
+    assert [r["train/updates"] for r in result.history] == [1, 2]
+    assert [e["step"] for e in result.evaluations] == [0, 4_800]
+    assert [r["step"] for r in rows] == [0, 2_400, 4_800, 4_800]  # as they came: evaluation, iterations, evaluation
+    assert all(r["wall_time"] >= 0 and "cpu_time" in r for r in rows)
+
+
 @pytest.mark.slow
 def test_held_out_evaluation_matches_run_meta_episodes_on_rooms():
     """The jitted evaluation scores like `evaluate.run_meta_episodes` stepping the project's vector env."""

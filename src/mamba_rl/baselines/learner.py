@@ -32,20 +32,30 @@ def _crossed(before: int, after: int, period: int) -> bool:
     return after // period > before // period
 
 
+def run_learner(config: Config, run_dir: Path, resuming: bool) -> BaselineLearner:
+    """The learner of a run directory's baseline run (the registry's `learner`)."""
+    agent = build_baseline(config)  # a bad hyperparameter fails here, before anything is written
+    per_eval = max(1, config.eval_every // agent.steps_per_iteration)
+    # the host path has nothing to compile ahead: one iteration per chunk answers Ctrl-C and logs sooner
+    chunk = min(CHUNK_ITERATIONS, per_eval) if agent.functional else 1
+    return BaselineLearner(agent, baseline_iterations(config, agent), baseline_evaluator(config, agent,
+                                                                                         config.eval_tasks),
+                           config.steps, config.seed, config.log_every, chunk)
+
+
 class BaselineLearner:
-    """One baseline run's agent, its compiled iterations and its held-out evaluator; its own single member."""
+    """One baseline run's agent, its compiled iterations and its held-out evaluator; its own single member.
+    `run_learner` builds it for a run directory's config, `baselines.train_agent` for an agent instance."""
 
     evaluates_at_start = True  # the untrained policy's score is the curve's first point, as in the originals
 
-    def __init__(self, config: Config, run_dir: Path, resuming: bool):
-        self.config = config
-        self.agent = build_baseline(config)  # a bad hyperparameter fails here, before anything is written
-        self.loop = baseline_iterations(config, self.agent)  # the agent itself, or the host path's envs
-        self.evaluator = baseline_evaluator(config, self.agent, config.eval_tasks)
-        per_eval = max(1, config.eval_every // self.agent.steps_per_iteration)
-        # the host path has nothing to compile ahead: one iteration per chunk answers Ctrl-C and logs sooner
-        self.chunk = min(CHUNK_ITERATIONS, per_eval) if self.agent.functional else 1
-        self.state = self.agent.init(jax.random.PRNGKey(config.seed))
+    def __init__(self, agent: Any, iterations: Any, evaluator: Any, steps: int, seed: int, log_every: int,
+                 chunk: int):
+        """iterations: what runs `train_iterations(state, num_iterations)` (the agent, or the host path's envs);
+        evaluator(params) -> EvalResult; chunk: iterations per compiled call at most."""
+        self.agent, self.loop, self.evaluator = agent, iterations, evaluator
+        self.steps, self.seed, self.log_every, self.chunk = steps, seed, log_every, chunk
+        self.state = self.agent.init(jax.random.PRNGKey(seed))
         self.iterations = 0
         self.recent_return: float | None = None  # the last chunk's training meta-episode return
         self._pending: list[dict[str, float]] = []  # iteration rows not yet logged (log_every)
@@ -63,11 +73,11 @@ class BaselineLearner:
 
     @property
     def target_iterations(self) -> int:
-        return max(1, math.ceil(self.config.steps / self.agent.steps_per_iteration))
+        return max(1, math.ceil(self.steps / self.agent.steps_per_iteration))
 
     @property
     def planned_steps(self) -> int:
-        """The env steps the run ends at: whole iterations, the first at or past config.steps."""
+        """The env steps the run ends at: whole iterations, the first at or past the step budget."""
         return self.target_iterations * self.agent.steps_per_iteration
 
     @property
@@ -81,7 +91,7 @@ class BaselineLearner:
 
     # ----- checkpoints -----
     def state_template(self) -> Any:
-        return self.agent.init(jax.random.PRNGKey(self.config.seed))
+        return self.agent.init(jax.random.PRNGKey(self.seed))
 
     def saved_state(self, name: str) -> tuple[Any, dict[str, Any], None]:
         meta = {"iterations": self.iterations, "pending_rows": self._pending}
@@ -104,9 +114,9 @@ class BaselineLearner:
     # ----- training -----
     def start(self, display, check_stop) -> None:
         self.display, self.check_stop = display, check_stop
-        if self.planned_steps != self.config.steps:
+        if self.planned_steps != self.steps:
             count = self.target_iterations
-            display.message(f"--steps {self.config.steps:,} = {count:,} iteration{'s' * (count > 1)} of "
+            display.message(f"--steps {self.steps:,} = {count:,} iteration{'s' * (count > 1)} of "
                             f"{self.agent.steps_per_iteration:,} env steps: runs {self.planned_steps:,}")
 
     def catch_up(self) -> Rows:
@@ -142,7 +152,7 @@ class BaselineLearner:
         for i in range(count):
             iteration = self.iterations - count + i + 1
             self._pending.append({f"train/{k}": float(np.asarray(v)[i]) for k, v in metrics.items()})
-            if _crossed((iteration - 1) * per, iteration * per, self.config.log_every) or \
+            if _crossed((iteration - 1) * per, iteration * per, self.log_every) or \
                     iteration == self.target_iterations:
                 row = {k: float(np.mean([r[k] for r in self._pending])) for k in self._pending[0]}
                 row.update({"train/updates": iteration, "train/steps_per_second": count * per / max(seconds, 1e-9)})

@@ -1,5 +1,5 @@
 """Baseline runs set up: ``--preset rl2 | varibad | varibad-local | hyperx`` built from a run's config, trained by
-``learner.BaselineLearner`` into the run directory a MAMBA run has, so that ``eval``, ``sweep``, ``evaluate-sweep``,
+``learner.run_learner`` into the run directory a MAMBA run has, so that ``eval``, ``sweep``, ``evaluate-sweep``,
 ``report``, ``plot`` and ``--resume`` treat them alike.
 
 The directory: ``config.json`` (the run's ``Config``: ``agent`` names the baseline, ``baseline`` its

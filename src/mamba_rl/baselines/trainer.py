@@ -1,5 +1,6 @@
-"""``train_rl2`` / ``train_varibad`` / ``train_hyperx``: the thin stateful loop around an agent's
-``train_iterations``, with logging and held-out evaluation.
+"""``train_rl2`` / ``train_varibad`` / ``train_hyperx`` / ``train_agent``: the in-memory Python API, an agent
+instance on any functional env, trained by the one run loop (``runs.loop.RunLoop.in_memory``) without a run
+directory.
 
 Iterations run in compiled chunks (one ``jax.lax.scan`` of several collection + update iterations per call); after
 each chunk the per-iteration metrics come to the host, go to ``log_fn`` and the history, and the policy is scored on
@@ -8,21 +9,18 @@ the fixed held-out tasks when an evaluation is due (and always at the end).
 
 from __future__ import annotations
 
-import math
-import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-import jax
-import numpy as np
-
 from mamba_rl.baselines.held_out import HeldOutEvaluator
 from mamba_rl.baselines.hyperx import HyperX, HyperXConfig
+from mamba_rl.baselines.learner import BaselineLearner
 from mamba_rl.baselines.rl2 import RL2, RL2Config
 from mamba_rl.baselines.varibad import VariBAD, VariBADConfig
 from mamba_rl.envs.core import FunctionalEnv
 from mamba_rl.envs.registry import make_functional
 from mamba_rl.evaluate import HELD_OUT_SEED
+from mamba_rl.runs.loop import RunLoop
 
 
 @dataclass
@@ -97,51 +95,29 @@ def train_agent(
     log_fn: Callable[[dict[str, Any]], None] | None = None,
 ) -> TrainResult:
     """Train ``agent`` (``RL2``, ``VariBAD`` or ``HyperX``) for at least ``total_steps`` env steps (whole
-    iterations of N x T).
+    iterations of N x T), with the run loop of ``mamba-rl train`` (``runs.loop.RunLoop``) kept in memory: no run
+    directory, no checkpoints.
 
     The rows use a run directory's metrics names (metrics.jsonl): ``log_fn`` receives every iteration's row
-    (``step``: env steps, ``wall_time``, ``train/updates``: the iteration, and ``train/NAME`` for each of the agent's
-    metrics, ``train/episode_return`` the mean return of the meta-episodes finished in that iteration) and every
-    evaluation's row (``step``, ``wall_time``, ``eval/return_mean``, ``eval/return_std``, ``eval/subK_mean``,
-    ``eval/subK_std``, ``eval/episodes``, and ``task_set_hash``). Evaluations run
-    before training, when ``eval_every_steps`` more steps were taken since the last one (checked after each chunk)
-    and at the end. ``max_seconds`` stops early (after the chunk that passes it) on a wall-clock budget.
+    (``step``: env steps, ``wall_time``, ``cpu_time``, ``train/updates``: the iteration, ``train/steps_per_second``,
+    and ``train/NAME`` for each of the agent's metrics, ``train/episode_return`` the mean return of the
+    meta-episodes finished in that iteration) and every evaluation's row (``step``, ``wall_time``, ``cpu_time``,
+    ``train/updates``, ``eval/return_mean``, ``eval/return_std``, ``eval/subK_mean``, ``eval/subK_std``,
+    ``eval/episodes``, and ``task_set_hash``). Evaluations run before training, after each chunk of
+    ``iterations_per_call`` iterations that crosses a multiple of ``eval_every_steps``, and at the end.
+    ``max_seconds`` stops early (after the chunk that passes it, with the final evaluation) on a wall-clock budget.
     """
     evaluator = HeldOutEvaluator(agent.meta_fn, agent.deterministic_step, agent.initial_carry, eval_episodes,
                                  eval_seed)
-    log = log_fn or (lambda row: None)
-    num_iterations = max(1, math.ceil(total_steps / agent.steps_per_iteration))
-    start = time.perf_counter()
-    result = TrainResult(agent, agent.init(jax.random.PRNGKey(seed)))
-
-    def evaluate(env_steps: int) -> None:
-        row = _evaluation_row(evaluator(result.state.params), env_steps, time.perf_counter() - start)
-        result.evaluations.append(row)
-        log(row)
-
-    evaluate(0)
-    done, last_eval, out_of_time = 0, 0, False
-    while done < num_iterations and not out_of_time:
-        chunk = min(iterations_per_call, num_iterations - done)
-        result.state, metrics = agent.train_iterations(result.state, num_iterations=chunk)
-        for row in _iteration_rows(jax.device_get(metrics), chunk, done, agent.steps_per_iteration,
-                                   time.perf_counter() - start):
-            result.history.append(row)
-            log(row)
-        done += chunk
-        env_steps = done * agent.steps_per_iteration
-        out_of_time = max_seconds is not None and time.perf_counter() - start >= max_seconds
-        if env_steps - last_eval >= eval_every_steps or done == num_iterations or out_of_time:
-            evaluate(env_steps)
-            last_eval = env_steps
-    return result
-
-
-def _evaluation_row(scores, env_steps: int, wall_time: float) -> dict[str, Any]:
-    summary = scores.summary()
-    return {"step": env_steps, "wall_time": wall_time,
-            **{f"eval/{k}": v for k, v in summary.items() if k != "task_set_hash"},
-            "task_set_hash": summary["task_set_hash"]}
+    # log_every 1: every iteration's row, as the history has always held
+    learner = BaselineLearner(agent, agent, evaluator, total_steps, seed, log_every=1, chunk=iterations_per_call)
+    loop = RunLoop.in_memory(learner, eval_every_steps, log_fn, max_seconds)
+    try:
+        loop.train()
+    finally:
+        loop.close()
+    run = loop.runs[0]
+    return TrainResult(agent, learner.state, run.history, run.evaluations)
 
 
 def sub_episode_means(row: dict[str, Any]) -> list[float]:
@@ -151,11 +127,3 @@ def sub_episode_means(row: dict[str, Any]) -> list[float]:
         means.append(row[f"eval/sub{k}_mean"])
         k += 1
     return means
-
-
-def _iteration_rows(metrics: dict[str, Any], chunk: int, done: int, steps_per_iteration: int,
-                    wall_time: float) -> list[dict[str, Any]]:
-    """One row per iteration of a chunk: metrics {name: [chunk]} after `done` earlier iterations."""
-    return [{"step": (done + i + 1) * steps_per_iteration, "wall_time": wall_time, "train/updates": done + i + 1,
-             **{f"train/{name}": float(np.asarray(v)[i]) for name, v in metrics.items()}}
-            for i in range(chunk)]

@@ -71,7 +71,7 @@ class Agent:
 RUN_FIELDS = ("agent", "preset", "env_id", "env_kwargs", "seed", "steps", "eval_every", "eval_tasks",
               "checkpoint_every", "log_every", "tensorboard", "wandb", "baseline")
 
-_BASELINE = dict(learner="mamba_rl.baselines.learner:BaselineLearner",
+_BASELINE = dict(learner="mamba_rl.baselines.learner:run_learner",
                  checkpoint_loader="mamba_rl.baselines.run:load_baseline_checkpoint",
                  timing="mamba_rl.baselines.run:measure_iteration",
                  hyperparameters="mamba_rl.baselines.run:describe_baseline", reads_baseline=True,

@@ -26,7 +26,7 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from mamba_rl.checkpoint import Checkpointer
 from mamba_rl.config import Config
@@ -42,16 +42,16 @@ from mamba_rl.runs.learner import Diverged, Every, Rows, TrainingDiverged, finit
 from mamba_rl.runs.signals import StopRequested, StopSignals
 
 
-class Run:
-    """One run directory's side of the loop: its writer lock, checkpointer, logger, clocks, best and last
-    evaluation, and the wall-clock and CPU time summed over sessions."""
+class RunRecord:
+    """What the loop keeps of one run wherever its rows go: its member, clocks, best and last evaluation, and the
+    wall-clock and CPU time summed over sessions."""
 
-    def __init__(self, run_dir: Path, config: Config, lock: RunLock, resuming: bool, config_changed: bool = False):
-        self.run_dir, self.config, self.lock = run_dir, config, lock
-        self.resuming, self.config_changed = resuming, config_changed
+    resuming = config_changed = False
+    run_dir: Path | None = None
+
+    def __init__(self, eval_every: int, checkpoint_every: int):
+        self.eval_every, self.checkpoint_every = eval_every, checkpoint_every
         self.member: Any = None  # the learner's member that trains this run
-        self.checkpointer: Checkpointer | None = None
-        self.logger: RunLogger | None = None
         self.best_return = -math.inf
         self.last_eval: float | None = None
         self.last_summary: tuple[int, dict] | None = None  # (env step, summary) of the last evaluation
@@ -71,15 +71,89 @@ class Run:
 
     def start_clocks(self) -> None:
         step = self.member.env_steps
-        self.eval_clock, self.checkpoint_clock = Every(self.config.eval_every, step), \
-            Every(self.config.checkpoint_every, step)
+        self.eval_clock, self.checkpoint_clock = Every(self.eval_every, step), Every(self.checkpoint_every, step)
         if self.saved_clocks is not None:
             self.eval_clock.next, self.checkpoint_clock.next = (int(c) for c in self.saved_clocks)
 
-    def close(self) -> None:
-        for part in (self.logger, self.checkpointer):
-            if part is not None:
-                part.close()
+
+class Run(RunRecord):
+    """One run directory's side of the loop: its writer lock, checkpointer and logger besides the record."""
+
+    def __init__(self, run_dir: Path, config: Config, lock: RunLock, resuming: bool, config_changed: bool = False):
+        super().__init__(config.eval_every, config.checkpoint_every)
+        self.run_dir, self.config, self.lock = run_dir, config, lock
+        self.resuming, self.config_changed = resuming, config_changed
+        self.checkpointer: Checkpointer | None = None
+        self.logger: RunLogger | None = None
+
+    def open_files(self) -> None:
+        """The directory and its checkpointer (the logger opens after a resume has cut metrics.jsonl back)."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.checkpointer = Checkpointer(self.run_dir / "checkpoints", writer=True)
+
+    def open_logger(self) -> None:
+        """config.json (new, or changed by the resume) and the metrics logger."""
+        if not self.resuming or self.config_changed:
+            (self.run_dir / "config.json").write_text(json.dumps(self.config.to_dict(), indent=2))
+        self.logger = RunLogger(self.run_dir, use_tensorboard=self.config.tensorboard,
+                                wandb_project=self.config.wandb, run_config=self.config.to_dict())
+
+    def log(self, step: int, row: dict[str, Any]) -> None:
+        self.logger.log(step, row)
+
+    def log_evaluation(self, step: int, row: dict[str, Any], summary: dict[str, Any]) -> None:
+        self.logger.log(step, row)  # metrics rows take numbers only: the task-set hash goes to eval_final.json
+
+    def save_checkpoint(self, name: str, step: int, state: Any, metadata: dict[str, Any], extras: Any) -> None:
+        self.checkpointer.save(name, step, state, {**metadata, "metrics_bytes": self.logger.size,
+                                                   "config": self.config.to_dict()}, extras)
+
+    def write_final(self, record: dict[str, Any]) -> None:
+        (self.run_dir / "eval_final.json").write_text(json.dumps(record, indent=2))
+
+    def last_good(self) -> str:
+        return last_good_checkpoint(self.checkpointer)
+
+    def release(self, discard_new_dir: bool) -> None:
+        try:
+            for part in (self.logger, self.checkpointer):
+                if part is not None:
+                    part.close()
+        finally:
+            self.lock.release(discard_new_dir=discard_new_dir and not self.resuming)
+
+
+class MemoryRun(RunRecord):
+    """A run without a directory (`baselines.train_agent`): its metrics rows go to `history` (training) and
+    `evaluations` (held-out evaluations, with their task-set hash) and to `log_fn`; no checkpoints, no lock."""
+
+    def __init__(self, eval_every: int, log_fn: Callable[[dict[str, Any]], None] | None = None):
+        super().__init__(eval_every, checkpoint_every=2**62)
+        self.log_fn = log_fn or (lambda row: None)
+        self.history: list[dict[str, Any]] = []
+        self.evaluations: list[dict[str, Any]] = []
+
+    def log(self, step: int, row: dict[str, Any]) -> None:
+        row = {"step": step, **row}
+        self.history.append(row)
+        self.log_fn(row)
+
+    def log_evaluation(self, step: int, row: dict[str, Any], summary: dict[str, Any]) -> None:
+        row = {"step": step, **row, "task_set_hash": summary["task_set_hash"]}
+        self.evaluations.append(row)
+        self.log_fn(row)
+
+    def save_checkpoint(self, name: str, step: int, state: Any, metadata: dict[str, Any], extras: Any) -> None:
+        pass
+
+    def write_final(self, record: dict[str, Any]) -> None:
+        pass
+
+    def last_good(self) -> str:
+        return "an in-memory run keeps no checkpoint"
+
+    def release(self, discard_new_dir: bool) -> None:
+        pass
 
 
 def _open_run(requested: Config | int | None, run_dir: Path, resume: bool) -> Run:
@@ -158,10 +232,26 @@ class RunLoop:
             raise
         return cls(runs, progress)
 
-    def __init__(self, runs: list[Run], progress: bool | str = True):
-        self.runs, self.progress = runs, progress
-        self._stop = StopSignals()  # installed while `train` runs; one for all runs: a signal stops them together
-        self.learner: Any = None
+    @classmethod
+    def in_memory(cls, learner: Any, eval_every: int, log_fn: Callable[[dict[str, Any]], None] | None = None,
+                  max_seconds: float | None = None) -> RunLoop:
+        """A run of a single-run `learner` without a run directory (`MemoryRun`: rows in memory and to `log_fn`, no
+        checkpoints, no lock, no progress display); Ctrl-C raises KeyboardInterrupt as anywhere else."""
+        run = MemoryRun(eval_every, log_fn)
+        run.member = learner.members[0]
+        return cls([run], progress=False, learner=learner, max_seconds=max_seconds)
+
+    def __init__(self, runs: list[RunRecord], progress: bool | str = True, learner: Any = None,
+                 max_seconds: float | None = None):
+        """runs: `Run`s (their learner built here from their configs) or, with `learner` given, `MemoryRun`s.
+        max_seconds: a wall-clock budget per run (summed over sessions); the loop ends with the final evaluation
+        after the first step that passes it."""
+        self.runs, self.progress, self.max_seconds = runs, progress, max_seconds
+        # installed while `train` runs; one for all runs: a signal stops them together
+        self._stop = StopSignals(install=learner is None)
+        self.learner: Any = learner
+        if learner is not None:
+            return
         use_persistent_cache()  # a resume on this machine finds its update compiled
         try:
             agent = agent_of(runs[0].config.agent)
@@ -169,14 +259,10 @@ class RunLoop:
                                                [r.resuming for r in runs])
             for run, member in zip(runs, self.learner.members):
                 run.member = member
-                run.run_dir.mkdir(parents=True, exist_ok=True)
-                run.checkpointer = Checkpointer(run.run_dir / "checkpoints", writer=True)
+                run.open_files()
                 if run.resuming:
                     self._restore(run)
-                if not run.resuming or run.config_changed:
-                    (run.run_dir / "config.json").write_text(json.dumps(run.config.to_dict(), indent=2))
-                run.logger = RunLogger(run.run_dir, use_tensorboard=run.config.tensorboard,
-                                       wandb_project=run.config.wandb, run_config=run.config.to_dict())
+                run.open_logger()
         except BaseException:
             self._close(discard_new_dirs=True)
             raise
@@ -264,6 +350,8 @@ class RunLoop:
                         break
                     self._log(self.learner.advance([min(run.eval_clock.next, run.checkpoint_clock.next)
                                                     for run in self.runs]))
+                    if self._out_of_time():
+                        break
                 display.status("final evaluation")
                 return [self.finish(run) for run in self.runs]
             except StopRequested:
@@ -274,12 +362,15 @@ class RunLoop:
             except Diverged as error:
                 advice = f"; {error.advice}" if error.advice else ""
                 raise TrainingDiverged(f"{error.what}; {error.stopping}. "
-                                       f"{last_good_checkpoint(self.runs[error.member].checkpointer)}{advice}") from None
+                                       f"{self.runs[error.member].last_good()}{advice}") from None
+
+    def _out_of_time(self) -> bool:
+        return self.max_seconds is not None and min(run.wall_time() for run in self.runs) >= self.max_seconds
 
     def _log(self, rows: Rows) -> None:
         for member, step, row in rows:
             run = self.runs[member]
-            run.logger.log(step, {**row, "wall_time": run.wall_time(), "cpu_time": run.cpu_time()})
+            run.log(step, {**row, "wall_time": run.wall_time(), "cpu_time": run.cpu_time()})
 
     def _periodic(self, run: Run) -> None:
         """Evaluate (and checkpoint) or only checkpoint, each when its period is up."""
@@ -306,10 +397,9 @@ class RunLoop:
         summary = member.evaluate(self._stop.check).summary()
         run.last_summary = (step, summary)
         run.last_eval = summary["return_mean"]
-        # metrics rows take numbers only: the task-set hash (the same at every evaluation) goes to eval_final.json
-        run.logger.log(step, {**{f"eval/{k}": v for k, v in summary.items() if k != "task_set_hash"},
-                              "wall_time": run.wall_time(), "cpu_time": run.cpu_time(),
-                              "train/updates": member.updates})
+        run.log_evaluation(step, {**{f"eval/{k}": v for k, v in summary.items() if k != "task_set_hash"},
+                                  "wall_time": run.wall_time(), "cpu_time": run.cpu_time(),
+                                  "train/updates": member.updates}, summary)
         if summary["return_mean"] > run.best_return:
             run.best_return = summary["return_mean"]
             self.save(run, "best")
@@ -322,18 +412,17 @@ class RunLoop:
         state, learner_meta, extras = member.saved_state(name)
         metadata = {"env_steps": member.env_steps, "updates": member.updates, "wall_time": run.wall_time(),
                     "cpu_time": run.cpu_time(), "best_return": finite_or_none(run.best_return),
-                    "last_eval": run.last_eval, "metrics_bytes": run.logger.size, "config": run.config.to_dict(),
+                    "last_eval": run.last_eval,
                     "loop": {"clocks": [run.eval_clock.next, run.checkpoint_clock.next],
                              "last_summary": run.last_summary}, **learner_meta}
         with self._stop.while_saving():
-            run.checkpointer.save(name, member.env_steps, state, metadata, extras)
+            run.save_checkpoint(name, member.env_steps, state, metadata, extras)
         member.saved(name)
 
     def finish(self, run: Run) -> dict[str, Any]:
         """The final evaluation (and checkpoint), also written to eval_final.json."""
         summary = self.evaluate_and_checkpoint(run)
-        (run.run_dir / "eval_final.json").write_text(json.dumps(
-            {"env_steps": run.member.env_steps, "updates": run.member.updates, **summary}, indent=2))
+        run.write_final({"env_steps": run.member.env_steps, "updates": run.member.updates, **summary})
         return summary
 
     def close(self) -> None:
@@ -343,11 +432,9 @@ class RunLoop:
         try:
             if self.learner is not None:
                 self.learner.close()
-            for run in self.runs:
-                run.close()
         finally:
             for run in self.runs:
-                run.lock.release(discard_new_dir=discard_new_dirs and not run.resuming)
+                run.release(discard_new_dirs)
 
 
 def train(config: Config | int | None, run_dir: str | Path, resume: bool = False,
@@ -381,4 +468,4 @@ def train_seeds(config: Config | int | None, seeds: list[int], logdir: str | Pat
         loop.close()
 
 
-__all__ = ["Run", "RunLoop", "check_same_config", "train", "train_seeds"]
+__all__ = ["MemoryRun", "Run", "RunLoop", "RunRecord", "check_same_config", "train", "train_seeds"]

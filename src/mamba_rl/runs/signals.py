@@ -27,13 +27,15 @@ class StopSignals:
     (KeyboardInterrupt), except during a checkpoint save, which always finishes. Outside the `with` block, or off
     the main thread (which alone receives signals), nothing is installed and `check` never fires."""
 
-    def __init__(self):
+    def __init__(self, install: bool = True):
+        """install=False: never take the signals over (a library call's loop: Ctrl-C raises as it always does)."""
+        self.install = install
         self.signum: int | None = None
         self.saving = False  # a checkpoint save is under way: a second signal waits for it
         self._previous: dict[int, Any] = {}
 
     def __enter__(self) -> StopSignals:
-        if threading.current_thread() is threading.main_thread() and not self._previous:
+        if self.install and threading.current_thread() is threading.main_thread() and not self._previous:
             self._previous = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
         return self
 
