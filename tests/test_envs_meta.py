@@ -263,10 +263,14 @@ def test_an_id_in_another_case_names_its_env_and_a_near_miss_is_suggested():
 @pytest.mark.parametrize("program", [
     "import gymnasium as gym, mamba_rl; env = gym.make('mamba_rl/PRN-v0')",
     "import gymnasium as gym; env = gym.make('mamba_rl:mamba_rl/Rooms3-v0')",
+    "import mamba_rl, gymnasium as gym; env = gym.make('mamba_rl/PRN-v0')",  # mamba_rl first: when Gymnasium comes
+    "import mamba_rl; import gymnasium as gym; gym.register_envs(mamba_rl); env = gym.make('mamba_rl/Reacher1-v0')",
+    "import mamba_rl, mamba_rl.envs, gymnasium as gym; env = gym.make('mamba_rl/PRN-v0')",
     "import sys, mamba_rl; assert 'jax' not in sys.modules and 'gymnasium' not in sys.modules",
 ])
 def test_import_mamba_rl_registers_the_gymnasium_ids_for_a_gymnasium_user(program):
-    """In a fresh interpreter: after Gymnasium, `import mamba_rl` registers the ids; alone, it loads neither."""
+    """In a fresh interpreter: `import mamba_rl` registers the ids, before or after Gymnasium; alone, it loads
+    neither."""
     import subprocess
     import sys
 

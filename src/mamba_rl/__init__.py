@@ -7,14 +7,16 @@ Python API:
     evaluate_policy(policy, episodes=1000, seed=...) -> EvalResult (.returns, .sub_returns, .summary())
 
 The names are imported on first use (PEP 562), so that `import mamba_rl` (and `mamba-rl --help`) does not load JAX.
-Where Gymnasium is imported already, `import mamba_rl` registers the environments' Gymnasium ids (`mamba_rl/PRN-v0`,
-...), so that `import gymnasium as gym, mamba_rl; gym.make("mamba_rl/PRN-v0")` and
-`gym.make("mamba_rl:mamba_rl/PRN-v0")` work; otherwise `import mamba_rl.envs` registers them.
+`import mamba_rl` registers the environments' Gymnasium ids (`mamba_rl/PRN-v0`, ...) at once where Gymnasium is
+imported already, else as soon as it is: `import mamba_rl, gymnasium as gym; gym.make("mamba_rl/PRN-v0")`, the
+other order, `gym.register_envs(mamba_rl)` and `gym.make("mamba_rl:mamba_rl/PRN-v0")` all work.
 """
 
 from __future__ import annotations
 
 import importlib
+import importlib.abc
+import importlib.util
 import sys
 from typing import Any
 
@@ -43,5 +45,28 @@ def __dir__() -> list[str]:
     return sorted(list(globals()) + list(_HOMES))
 
 
+class _RegisterWithGymnasium(importlib.abc.MetaPathFinder):
+    """Registers the environments' ids right after Gymnasium is first imported, where `import mamba_rl` came first:
+    until then nothing is loaded (the ids' module imports JAX, 1.5 s that a CLI or a JAX-free user would pay)."""
+
+    def find_spec(self, name: str, path: Any = None, target: Any = None) -> Any:
+        if name != "gymnasium":
+            return None
+        sys.meta_path.remove(self)  # once; the spec comes from the finders after this one
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
+            return spec
+        execute = spec.loader.exec_module  # this spec's own loader instance
+
+        def exec_module(module: Any) -> None:
+            execute(module)
+            importlib.import_module("mamba_rl.envs")  # Gymnasium is whole now: its `register` takes the ids
+
+        spec.loader.exec_module = exec_module
+        return spec
+
+
 if "gymnasium" in sys.modules:  # a Gymnasium user (gym.make("mamba_rl:...") imports this module): the ids, now
     importlib.import_module("mamba_rl.envs")
+elif not any(isinstance(finder, _RegisterWithGymnasium) for finder in sys.meta_path):
+    sys.meta_path.insert(0, _RegisterWithGymnasium())
