@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mamba_rl.bench import _random_batch
+from mamba_rl.bench import random_batch
 from mamba_rl.config import make_config, parse_overrides
 from mamba_rl.dreamer.agent import DreamerAgent, actor_loss_kwargs, critic_loss_kwargs, world_model_loss_kwargs
 from mamba_rl.dreamer.actor_critic import actor_loss, critic_loss
@@ -120,7 +120,7 @@ def main() -> None:
     config = make_config(args.preset, args.env, overrides)
     env = make_env(config, 1, 0)
     agent = DreamerAgent(config, env.obs_dim, env.action_dim, env.discrete)
-    batch = _random_batch(env, config.batch_size, env.meta_episode_length + 1, np.random.default_rng(0))
+    batch = random_batch(env, config.batch_size, env.meta_episode_length + 1, np.random.default_rng(0))
     env.close()
     state = agent.init_state()
     pieces = components(agent, state, batch, jax.random.PRNGKey(0))

@@ -33,7 +33,7 @@ def _median_time(fn, repeats: int) -> tuple[float, list[float]]:
     return float(np.median(times)), times
 
 
-def _random_batch(env, batch_size: int, length: int, rng: np.random.Generator) -> Batch:
+def random_batch(env, batch_size: int, length: int, rng: np.random.Generator) -> Batch:
     """A batch with the shapes and flags of real meta-episodes of `env` (contents do not change the cost); image
     envs get random uint8 frames beside the vector part."""
     is_first = np.zeros((batch_size, length), bool)
@@ -55,7 +55,7 @@ def update_timer(config) -> tuple[Any, dict[str, Any]]:
     env = make_env(config, 1, 0)
     agent = build_agent(config, env)
     length = env.meta_episode_length + 1
-    batch = _random_batch(env, config.batch_size, length, np.random.default_rng(0))
+    batch = random_batch(env, config.batch_size, length, np.random.default_rng(0))
     env.close()
     key = jax.random.PRNGKey(0)
     holder = {"state": agent.init_state(), "key": key}
@@ -86,7 +86,7 @@ def measure_seed_scaling(config, seed_counts: list[int], repeats: int) -> dict[s
     agent = build_agent(config, env)
     length = env.meta_episode_length + 1
     rng = np.random.default_rng(0)
-    batches = [_random_batch(env, config.batch_size, length, rng) for _ in range(max(seed_counts))]
+    batches = [random_batch(env, config.batch_size, length, rng) for _ in range(max(seed_counts))]
     keys = iter(jax.random.split(jax.random.PRNGKey(0), (repeats + 1) * max(seed_counts) * len(seed_counts)))
     states, updates, compile_s = {}, {}, {}
     for count in seed_counts:
