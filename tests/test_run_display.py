@@ -65,6 +65,23 @@ def test_eta_leaves_the_compile_out_and_starts_after_the_first_update(clock, cap
     assert "update compiled in 100 s" in out
 
 
+def test_eta_after_a_resume_comes_from_this_process_alone(clock, capsys):
+    # resumed at 400k of 500k after hours of training: the ETA is the 100k left at this session's own speed, not
+    # the run's whole history (a long first session would make it far too long) nor its compile
+    trainer = fake_trainer(500_000)
+    trainer.env_steps, trainer.updates = 400_000, 2_666
+    with Display(trainer, "lines") as display:
+        assert display.eta() is None  # no update of this process yet
+        display.compiling(first=True)
+        clock.now += 30.0
+        display.compiled(30.0)
+        trainer.updates += 1
+        display.refresh()
+        clock.now += 50.0
+        trainer.env_steps += 5_000
+        assert display.eta() == pytest.approx(95_000 / 100.0)
+
+
 def test_lines_come_every_period_and_after_each_evaluation(clock, capsys):
     trainer = fake_trainer(10_000)
     with Display(trainer, "lines") as display:
