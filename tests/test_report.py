@@ -15,7 +15,7 @@ from scipy.stats import trim_mean
 
 from mamba_rl.cli import main
 from mamba_rl.report.build import build_report
-from mamba_rl.report.figures import seed_band
+from mamba_rl.report.figures import learning_curve_figure, seed_band, x_scale
 from mamba_rl.report.paper import paper_number, paper_numbers, preset_to_method, raw_paper_numbers
 from mamba_rl.report.stats import interquartile_mean, iqm_with_ci, stratified_bootstrap
 from mamba_rl.report.sweep_data import load_sweep
@@ -290,6 +290,48 @@ def test_seed_band_interpolates_onto_the_common_range():
     assert mean[grid == 5.0][0] == pytest.approx((5.0 + 20.0) / 2)
     assert (low[grid == 5.0][0], high[grid == 5.0][0]) == (5.0, 20.0)
     assert seed_band([(np.array([0.0, 1.0]), np.array([1.0, 2.0])), (np.array([2.0, 3.0]), np.ones(2))]) is None
+
+
+def _axes_fraction(axes, x: float) -> float:
+    """Where data x lies across the axes' width (0: left edge, 1: right edge)."""
+    return float(axes.transAxes.inverted().transform(axes.transData.transform((x, 0.0)))[0])
+
+
+def _line(axes, preset: str):
+    return next(line for line in axes.get_lines() if line.get_label().startswith(f"{preset} ("))
+
+
+def test_runs_of_very_different_lengths_share_a_log_scaled_axis(tmp_path):
+    sweep = load_sweep(write_sweep(tmp_path))
+    for run in sweep.group("PRN", "dreamer-tune").runs:  # 1000 times mamba's steps and 300 times its hours
+        curve = run.record["curve"]
+        curve["env_steps"] = [1000 * step for step in curve["env_steps"]]
+        curve["wall_time_s"] = [300 * seconds for seconds in curve["wall_time_s"]]
+    by_steps, by_time = learning_curve_figure(sweep, "PRN").axes
+    assert by_steps.get_xscale() == by_time.get_xscale() == "symlog"
+    assert by_steps.get_xlim() == (0.0, 20_000_000.0)  # from step 0 to where every long seed got
+    assert "log scale" in by_steps.get_xlabel() and "log scale" in by_time.get_xlabel()
+    for axes in (by_steps, by_time):
+        short, long = _line(axes, "mamba"), _line(axes, "dreamer-tune")
+        # mamba's 20k steps would be 0.1% of a linear axis to 20M; here they take a third of the width
+        assert _axes_fraction(axes, short.get_xdata()[-1]) > 0.3
+        assert _axes_fraction(axes, short.get_xdata()[0]) == pytest.approx(0.0, abs=1e-9)
+        assert _axes_fraction(axes, long.get_xdata()[-1]) == pytest.approx(1.0, abs=0.01)
+
+
+def test_runs_of_similar_lengths_keep_a_linear_axis(tmp_path):
+    by_steps, by_time = learning_curve_figure(load_sweep(write_sweep(tmp_path)), "PRN").axes
+    assert by_steps.get_xscale() == by_time.get_xscale() == "linear"
+    assert "log" not in by_steps.get_xlabel()
+    for axes in (by_steps, by_time):
+        assert _axes_fraction(axes, _line(axes, "mamba").get_xdata()[-1]) > 0.9  # the same length as the other
+
+
+def test_the_x_axis_turns_logarithmic_past_ten_times_the_shortest_range():
+    assert x_scale([20_000.0, 200_000.0]) == ("linear", None)  # 10 times: still readable on a linear axis
+    assert x_scale([20_000.0, 200_001.0, 50_000.0]) == ("symlog", 2_000.0)  # linear below a tenth of the shortest
+    assert x_scale([20_000.0]) == ("linear", None)
+    assert x_scale([0.0, 20_000.0]) == ("linear", None)  # a single evaluation at step 0 has no length to compare
 
 
 # ----------------------------------------------------------------------------------------------

@@ -17,8 +17,8 @@ from mamba_rl.cli import main
 from mamba_rl.config import make_config, parse_overrides
 from mamba_rl.evaluate import HELD_OUT_SEED, task_set_hash
 from mamba_rl.run_setup import make_env
-from mamba_rl.sweep_eval import (CONVERGENCE, find_runs, group_runs, is_reusable, read_curve, steps_to_convergence,
-                                 trailing_mean)
+from mamba_rl.sweep_eval import (CONVERGENCE, curve_convergence, evaluation_noise, find_runs, group_runs, has_learned,
+                                 is_reusable, read_curve, steps_to_convergence, trailing_mean)
 from test_cli import TINY_SETTINGS
 from test_sweep import SEEDS, file_times, read, run_dir, sweep_command, sweep_env  # noqa: F401 - a fixture
 
@@ -45,7 +45,8 @@ def test_trailing_mean_averages_up_to_three_evaluations():
 
 @pytest.mark.slow
 def test_convergence_of_a_rising_curve():
-    # smoothed [0, 3, 6, 10, 12, 12]: lo 0, hi 12, threshold 11.4, first reached at the 5th evaluation
+    # smoothed [0, 3, 6, 10, 12, 12]: lo 0, hi 12, threshold 11.4, first reached at the 5th evaluation; the
+    # changes [6, 6, 0, 0, 0] have a median absolute deviation of 0, so any rise is learning
     assert steps_to_convergence(STEPS_100[:6], [0, 6, 12, 12, 12, 12]) == 500
 
 
@@ -53,32 +54,98 @@ def test_convergence_of_a_rising_curve():
 def test_convergence_of_a_negative_return_curve():
     # smoothed [-50, -50, -36.67, -23.33, -10, -10, -10]: lo -50, hi -10, threshold -12
     assert steps_to_convergence(STEPS_100, [-50, -50, -10, -10, -10, -10, -10]) == 500
-    # smoothed [-30, -45, -60, -63.33, -46.67, -20]: lo -63.33, hi -20, threshold -22.17: only the last reaches it
-    assert steps_to_convergence(STEPS_100[:6], [-30, -60, -90, -40, -10, -10]) == 600
+    # a dip below the start, then a rise: smoothed [-30, -45, -60, -63.33, -46.67, -20.67, -10.33, -10.67, -10,
+    # -10.33], lo -63.33, hi -10.33, threshold -12.98; noise 3.15 (the plateau's wiggles), margin 10.9 < rise 19.67.
+    # (This replaces [-30, -60, -90, -40, -10, -10], which ends 10 above its start after swings of 50: noise, not
+    # learning, and no longer converged.)
+    curve = [-30, -60, -90, -40, -10, -12, -9, -11, -10, -10]
+    assert steps_to_convergence([100 * (i + 1) for i in range(10)], curve) == 700
 
 
 @pytest.mark.slow
 def test_convergence_does_not_change_when_returns_are_shifted_or_scaled():
     returns = [1.0, 4.0, 2.0, 8.0, 9.0, 9.5, 9.0]  # smoothed [1, 2.5, 2.33, 4.67, 6.33, 8.83, 9.17]: threshold 8.76
+    # noise 1.83 (changes [3, -2, 6, 1, 0.5, -0.5]: median 0.75, MAD 1.75), margin 6.36 < rise 8.17
     assert steps_to_convergence(STEPS_100, returns) == 600
     assert steps_to_convergence(STEPS_100, [3 * r - 500 for r in returns]) == 600
 
 
-@pytest.mark.slow
-def test_two_evaluations_are_enough():
-    assert steps_to_convergence([150, 300], [0.0, 10.0]) == 300  # smoothed [0, 5]: threshold 4.75
+STEPS_1K = [1000 * (i + 1) for i in range(12)]
+FLAT = [50, 47, 53, 49, 55, 48, 52, 51, 54, 50, 53]  # noise around 50, no trend
+RISING = [0, 2, -1, 1, 20, 40, 60, 58, 61, 59, 60, 62]  # noise around 0, a rise to 60, noise around 60
 
 
 @pytest.mark.slow
-def test_a_curve_that_starts_at_its_final_level_converges_at_once():
-    # smoothed [10, 5, 3.33, 0, 3.33, 6.67, 10]: threshold 9.5, met by the first evaluation already
-    assert steps_to_convergence(STEPS_100, [10, 0, 0, 0, 10, 10, 10]) == 100
+def test_a_flat_noisy_curve_has_not_converged():
+    # the definition before this one (final smoothed level against the smoothed minimum, nothing more) called it
+    # converged at 5,000: smoothed [50, 48.5, 50, 49.67, 52.33, ...], lo 48.5, hi 52.33, threshold 52.14
+    assert evaluation_noise(FLAT) == pytest.approx(4.72, abs=0.01)  # changes: median 1, MAD 4.5
+    assert not has_learned(FLAT)  # rise 52.33 - 50 = 2.33 against a margin of 3 * 4.72 * 1.155 = 16.3
+    assert steps_to_convergence(STEPS_1K[:len(FLAT)], FLAT) is None
+
+
+@pytest.mark.slow
+def test_a_rising_then_flat_curve_converges_where_it_reaches_its_plateau():
+    # smoothed [0, 1, 0.33, 0.67, 6.67, 20.33, 40, 52.67, 59.67, 59.33, 60, 60.33]: lo 0, hi 60.33, threshold
+    # 57.32, first reached at the 9th evaluation; noise 4.19 from the changes, the rise 60.33 well above 14.5
+    assert has_learned(RISING)
+    assert steps_to_convergence(STEPS_1K, RISING) == 9000
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("shift", [1000.0, -1000.0])
+def test_shifting_every_return_keeps_the_verdict(shift):
+    assert steps_to_convergence(STEPS_1K, [r + shift for r in RISING]) == 9000
+    assert steps_to_convergence(STEPS_1K[:len(FLAT)], [r + shift for r in FLAT]) is None
+    errors = [2.0] * len(RISING)  # standard errors do not move with the returns
+    assert steps_to_convergence(STEPS_1K, [r + shift for r in RISING], standard_errors=errors) == 9000
+
+
+@pytest.mark.slow
+def test_the_standard_errors_set_a_floor_under_the_noise():
+    steps = STEPS_1K[:6]
+    stepped = [0.0, 0.0, 0.0, 5.0, 5.0, 5.0]  # changes [0, 0, 5, 0, 0]: no fluctuation of its own
+    # smoothed [0, 0, 0, 1.67, 3.33, 5]: threshold 4.75, reached at the 6th evaluation
+    assert evaluation_noise(stepped) == 0.0 and steps_to_convergence(steps, stepped) == 6000
+    # evaluations whose means are known to +-1: the rise of 5 clears the margin of 3 * 1 * 1.155 = 3.5
+    assert steps_to_convergence(steps, stepped, standard_errors=[1.0] * 6) == 6000
+    # known to +-2 (the median of those known), margin 6.9: the rise of 5 is noise
+    assert evaluation_noise(stepped, [2.0, None, 2.0, 1.0, 3.0, math.nan]) == 2.0
+    assert steps_to_convergence(steps, stepped, standard_errors=[2.0] * 6) is None
+
+
+@pytest.mark.slow
+def test_two_evaluations_converge_only_with_standard_errors():
+    # Before, [0, 10] converged on its own; but two evaluations (one change) cannot tell a rise from noise, [3.1,
+    # 3.4] would have "converged" as well. Their standard errors can: +-0.5 gives a margin of 1.8.
+    assert steps_to_convergence([150, 300], [0.0, 10.0]) is None
+    assert steps_to_convergence([150, 300], [0.0, 10.0], standard_errors=[0.5, 0.5]) == 300  # threshold 4.75
+    assert steps_to_convergence([150, 300], [0.0, 10.0], standard_errors=[4.0, 4.0]) is None  # margin 14.7
+
+
+@pytest.mark.slow
+def test_the_standard_errors_come_from_the_curves_std_and_the_eval_tasks():
+    curve = {"env_steps": [150, 300], "return_mean": [0.0, 10.0], "return_std": [5.0, None]}
+    assert curve_convergence(curve, eval_tasks=100) == 300  # standard error 0.5
+    assert curve_convergence(curve, eval_tasks=4) is None  # 2.5: margin 9.2 against the rise of 5 (smoothed)
+    assert curve_convergence(curve, eval_tasks=None) is None  # unknown: two evaluations cannot say
+    assert curve_convergence({"env_steps": [], "return_mean": []}, 100) is None
+
+
+@pytest.mark.slow
+def test_a_curve_that_starts_at_its_final_level_has_not_converged():
+    # Before, this converged at its first evaluation (smoothed [10, 5, 3.33, 0, 3.33, 6.67, 10], threshold 9.5):
+    # a run that ends where it started learned nothing, so it has no step of convergence
+    assert steps_to_convergence(STEPS_100, [10, 0, 0, 0, 10, 10, 10]) is None
+    # nor does one that rose and fell back
+    assert steps_to_convergence(STEPS_1K, RISING[:7] + [30, 10, 2, 0, 1]) is None
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("returns", [[5.0, 5.0, 5.0, 5.0], [-3.0, -3.0], [10.0, 8.0, 6.0], [7.0], []])
 def test_no_convergence_without_improvement_or_evaluations(returns):
     assert steps_to_convergence(STEPS_100[:len(returns)], returns) is None
+    assert steps_to_convergence(STEPS_100[:len(returns)], returns, standard_errors=[0.0] * len(returns)) is None
 
 
 @pytest.mark.slow
@@ -214,7 +281,8 @@ def test_the_curve_and_convergence_come_from_the_metrics(evaluated_sweep):
         assert curve["updates"] == [row["train/updates"] for row in evals]
         assert curve["sub_means"] == [[row["eval/sub1_mean"], row["eval/sub2_mean"]] for row in evals]
         assert all(t > 0 for t in curve["wall_time_s"])
-        assert record["steps_to_convergence"] == steps_to_convergence(curve["env_steps"], curve["return_mean"])
+        eval_tasks = read(run_dir(evaluated_sweep["out"], seed) / "config.json")["eval_tasks"]
+        assert record["steps_to_convergence"] == curve_convergence(curve, eval_tasks)
 
 
 @pytest.mark.slow
@@ -275,6 +343,21 @@ def copy_of(evaluated_sweep, tmp_path):
     out = tmp_path / "copy"
     shutil.copytree(evaluated_sweep["out"], out)
     return out
+
+
+@pytest.mark.slow
+def test_a_cached_run_file_gets_the_current_convergence_without_evaluating_again(evaluated_sweep, tmp_path, capsys):
+    out = copy_of(evaluated_sweep, tmp_path)
+    path = run_dir(out, 0) / "eval_sweep.json"
+    record = read(path)
+    # as an earlier mamba-rl wrote it: another definition, a step for a curve that may not have learned
+    path.write_text(json.dumps({**record, "steps_to_convergence": 6000, "convergence": "an earlier definition"}))
+    assert main(["evaluate-sweep", str(out), "--episodes", str(EPISODES), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert printed.count(": cached:") == 2 and ": evaluated:" not in printed, "recomputed, not evaluated again"
+    assert read(path) == record
+    row = next(row for row in read(out / "sweep_eval.json")["runs"] if row["seed"] == 0)
+    assert (row["steps_to_convergence"], row["convergence"]) == (record["steps_to_convergence"], CONVERGENCE)
 
 
 @pytest.mark.slow

@@ -7,19 +7,27 @@ into the same DIR); DIR may also be one run directory. Each run's `best` and
 from `HELD_OUT_SEED`, recording every meta-episode's total and per-sub-episode returns. A run with no checkpoint
 yet, or one that cannot be evaluated, is skipped with its reason.
 
-Steps to convergence, from the run's metrics.jsonl evaluations (`eval/return_mean` by env step): smooth the curve
-with a trailing mean over 3 evaluations (the first two average the ones there are); lo = the smoothed minimum,
-hi = the smoothed final value; the first evaluation step (in step order) whose smoothed value is
->= lo + 0.95 * (hi - lo). None with fewer than 2 evaluations or when hi <= lo (no improvement). Shifting or
-scaling the returns by a positive factor does not change it, so negative returns work alike.
+Steps to convergence, from the run's metrics.jsonl evaluations (`eval/return_mean` by env step), counted only for a
+run that learned: its final level (the mean of its last w = 3 evaluations, or of all when fewer) must clear its
+first evaluation by more than 3 standard deviations of that difference, 3 * sigma * sqrt(1 + 1/w) (one evaluation's
+noise plus that of a mean of w), where sigma, the noise of one evaluation, is the larger of (a) the curve's own
+fluctuation, the robust std (1.4826 * median absolute deviation) of its evaluation-to-evaluation changes divided by
+sqrt(2), from 3 or more changes, and (b) the median standard error of its evaluations, eval/return_std /
+sqrt(eval_tasks). A flat noisy curve, one that ends where it started, and one too short to measure its noise (2 or
+3 evaluations without standard errors) have not converged (None). For a run that learned: smooth the curve with a
+trailing mean over 3 evaluations (the first two average the ones there are); lo = the smoothed minimum, hi = the
+smoothed final value; the first evaluation step (in step order) whose smoothed value is >= lo + 0.95 * (hi - lo).
+Adding a constant to the returns, or scaling them by a positive factor, changes neither the verdict nor the step,
+so negative returns work alike.
 
 Files, written atomically (a temporary file, then os.replace):
     RUN/eval_sweep.json   one run: each checkpoint's evaluation with every episode, the eval curve, convergence
     DIR/sweep_eval.json   every run (without the per-episode arrays), the (env, preset) groups, what was skipped
 A RUN/eval_sweep.json with the same episodes, held-out seed and checkpoint env steps is reused ("cached") unless
---force; DIR/sweep_eval.json is left as it is when nothing but its time would change. Runs are grouped by
-(env, preset): mean and std over seeds (numpy's default, ddof=0). A group whose runs were scored on different task
-sets (task_set_hash) is not averaged; it is listed under "skipped".
+--force, its convergence recomputed from its stored curve (rewritten only when that changes it);
+DIR/sweep_eval.json is left as it is when nothing but its time would change. Runs are grouped by (env, preset):
+mean and std over seeds (numpy's default, ddof=0). A group whose runs were scored on different task sets
+(task_set_hash) is not averaged; it is listed under "skipped".
 """
 
 from __future__ import annotations
@@ -40,9 +48,18 @@ SWEEP_FILE = "sweep_eval.json"
 CHECKPOINTS = ("best", "latest")
 SMOOTHING_WINDOW = 3
 CONVERGENCE_FRACTION = 0.95
-CONVERGENCE = ("the first eval env step at which eval/return_mean, smoothed by a trailing mean over 3 evaluations, "
-               "reaches lo + 0.95 * (hi - lo), with lo the smoothed minimum and hi the smoothed final value; null "
-               "with fewer than 2 evaluations or when hi <= lo (no improvement)")
+LEARNING_MARGIN = 3.0  # standard deviations by which the final level must clear the first evaluation
+MIN_CHANGES = 3  # evaluation-to-evaluation changes needed to estimate a curve's fluctuation (4 evaluations)
+MAD_TO_STD = 1.4826  # the median absolute deviation of a normal sample times this estimates its std
+CONVERGENCE = ("only for a run that learned: the mean of its last w = 3 evaluations (all, when fewer) of "
+               "eval/return_mean must exceed its first evaluation by more than 3 * sigma * sqrt(1 + 1/w), sigma "
+               "(the noise of one evaluation) being the larger of the "
+               "curve's fluctuation (1.4826 * the median absolute deviation of its evaluation-to-evaluation "
+               "changes / sqrt(2), from 4 or more evaluations) and the median standard error of its evaluations "
+               "(eval/return_std / sqrt(eval_tasks)); then the first eval env step at which eval/return_mean, "
+               "smoothed by a trailing mean over 3 evaluations, reaches lo + 0.95 * (hi - lo), with lo the smoothed "
+               "minimum and hi the smoothed final value; null for a run that did not learn (a flat curve, one that "
+               "ended where it started) or whose noise cannot be measured")
 PER_EPISODE_KEYS = ("returns", "sub_returns")  # left out of DIR/sweep_eval.json
 RECORD_KEYS = ("run_dir", "env_id", "env", "preset", "seed", "episodes", "held_out_seed", "task_set_hash",
                "num_sub_episodes", "checkpoints", "curve", "steps_to_convergence", "convergence", "final_env_steps",
@@ -70,18 +87,62 @@ def trailing_mean(values: Sequence[float], window: int = SMOOTHING_WINDOW) -> li
     return smoothed
 
 
-def steps_to_convergence(env_steps: Sequence[int], returns: Sequence[float], window: int = SMOOTHING_WINDOW,
-                         fraction: float = CONVERGENCE_FRACTION) -> int | None:
-    """env_steps [n] (ascending), returns [n] -> the first step whose smoothed return reaches
-    lo + fraction * (hi - lo) (see the module docstring), or None."""
+def evaluation_noise(returns: Sequence[float], standard_errors: Sequence[float | None] | None = None
+                     ) -> float | None:
+    """The noise (std) of one evaluation of a curve: the larger of its fluctuation and its evaluations' median
+    standard error (see the module docstring); None when the curve is too short and has no standard errors. The
+    fluctuation is measured on the changes between evaluations, so a trend does not count as noise, and with a
+    median, so a few jumps where the agent learned do not either."""
+    import numpy as np  # the CLI starts without numpy
+
+    estimates = []
+    changes = np.diff(np.asarray(returns, np.float64))
+    if changes.size >= MIN_CHANGES:
+        spread = np.median(np.abs(changes - np.median(changes)))
+        # a change is the difference of two evaluations: sqrt(2) times the noise of one
+        estimates.append(float(MAD_TO_STD * spread / math.sqrt(2.0)))
+    known = [float(error) for error in standard_errors or [] if _finite(error)]
+    if known:
+        estimates.append(float(np.median(known)))
+    return max(estimates) if estimates else None
+
+
+def has_learned(returns: Sequence[float], standard_errors: Sequence[float | None] | None = None,
+                window: int = SMOOTHING_WINDOW, margin: float = LEARNING_MARGIN) -> bool:
+    """Whether the curve's final level (the mean of its last `window` evaluations) clears its first evaluation by
+    more than `margin` standard deviations of that difference: what tells learning from a flat curve's noise."""
     if len(returns) < 2:
+        return False
+    sigma = evaluation_noise(returns, standard_errors)
+    if sigma is None:
+        return False
+    final = list(returns[-window:])
+    rise = sum(final) / len(final) - returns[0]
+    return rise > 0 and rise > margin * sigma * math.sqrt(1.0 + 1.0 / len(final))
+
+
+def steps_to_convergence(env_steps: Sequence[int], returns: Sequence[float], window: int = SMOOTHING_WINDOW,
+                         fraction: float = CONVERGENCE_FRACTION, *,
+                         standard_errors: Sequence[float | None] | None = None) -> int | None:
+    """env_steps [n] (ascending), returns [n], standard_errors [n] (of each evaluation's mean; None: unknown) ->
+    for a curve that learned (`has_learned`), the first step whose smoothed return reaches
+    lo + fraction * (hi - lo) (see the module docstring); else None."""
+    if not has_learned(returns, standard_errors, window):
         return None
     smoothed = trailing_mean(returns, window)
     lo, hi = min(smoothed), smoothed[-1]
-    if not hi > lo:
-        return None
     threshold = lo + fraction * (hi - lo)
     return next(int(step) for step, value in zip(env_steps, smoothed) if value >= threshold)
+
+
+def curve_convergence(curve: dict[str, list], eval_tasks: int | None) -> int | None:
+    """steps_to_convergence of a read_curve curve whose evaluations each ran `eval_tasks` tasks (None: unknown,
+    then only the curve's fluctuation measures its noise)."""
+    stds, returns = curve.get("return_std") or [], curve.get("return_mean") or []
+    usable = isinstance(eval_tasks, int) and not isinstance(eval_tasks, bool) and eval_tasks > 0
+    errors = ([None if not _finite(std) else std / math.sqrt(eval_tasks) for std in stds]
+              if usable and len(stds) == len(returns) else None)
+    return steps_to_convergence(curve.get("env_steps") or [], returns, standard_errors=errors)
 
 
 def read_curve(run_dir: Path) -> dict[str, list]:
@@ -200,7 +261,13 @@ def score_run(run_dir: Path, sweep_dir: Path, checkpoints: Sequence[str], episod
         raise RunSkipped(f"no checkpoint ({' and '.join(missing)} not saved yet)")
     cached = None if force else _read_json(run_dir / RUN_FILE)
     if is_reusable(cached, episodes, checkpoints, steps):
-        return cached, True
+        # the convergence comes from the curve alone: brought up to date without evaluating again
+        current = {**cached, "steps_to_convergence": curve_convergence(cached.get("curve") or {},
+                                                                        config.get("eval_tasks")),
+                   "convergence": CONVERGENCE}
+        if current != cached:
+            write_json(run_dir / RUN_FILE, current)
+        return current, True
     scored, hashes = {}, set()
     for name in checkpoints:
         policy, metadata = load_checkpoint(run_dir, name)
@@ -215,7 +282,7 @@ def score_run(run_dir: Path, sweep_dir: Path, checkpoints: Sequence[str], episod
               "env": env_dir_name(config["env_id"]), "preset": config["preset"], "seed": int(config["seed"]),
               "episodes": episodes, "held_out_seed": HELD_OUT_SEED, "task_set_hash": hashes.pop(),
               "num_sub_episodes": len(scored[checkpoints[0]]["sub_means"]), "checkpoints": scored, "curve": curve,
-              "steps_to_convergence": steps_to_convergence(curve["env_steps"], curve["return_mean"]),
+              "steps_to_convergence": curve_convergence(curve, config.get("eval_tasks")),
               "convergence": CONVERGENCE,
               "final_env_steps": steps["latest"] if steps["latest"] is not None else max(
                   [entry["env_steps"] for entry in scored.values()] + curve["env_steps"]),
@@ -408,5 +475,5 @@ def run_command(args: argparse.Namespace) -> int:
     return 1 if summary["skipped"] else 0
 
 
-__all__ = ["CONVERGENCE", "add_parser", "evaluate_sweep", "find_runs", "read_curve", "run_command",
-           "steps_to_convergence", "trailing_mean"]
+__all__ = ["CONVERGENCE", "add_parser", "curve_convergence", "evaluate_sweep", "evaluation_noise", "find_runs",
+           "has_learned", "read_curve", "run_command", "steps_to_convergence", "trailing_mean"]

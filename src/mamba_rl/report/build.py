@@ -110,7 +110,9 @@ def curve_blocks(sweep: Sweep, images: Path) -> list[Block]:
         Paragraph("The held-out return of the training-time evaluations against real env steps (left) and "
                   "wall-clock hours (right). Each seed's curve is interpolated onto a common grid over the range "
                   "every seed reached; line: mean over seeds, band: min..max over seeds; dashed: the paper's final "
-                  "number for that method (the paper's x axis would be about twice ours for MAMBA and Dreamer)."),
+                  "number for that method (the paper's x axis would be about twice ours for MAMBA and Dreamer). "
+                  "Where one method's runs are more than 10 times longer than another's, the x axis is "
+                  "logarithmic (linear below a tenth of the shortest range), so that the short runs stay visible."),
     ]
     for env in sweep.envs:
         path = figures.learning_curves(sweep, env, images / f"curves_{_file_name(env)}.png")

@@ -14,6 +14,7 @@ from mamba_rl.report.paper import paper_number
 from mamba_rl.report.sweep_data import Group, Sweep
 
 CURVE_POINTS = 200
+LENGTH_RATIO = 10.0  # curves whose x ranges differ more than this get a log-scaled x axis (see x_scale)
 DPI = 90
 PRESET_COLOURS = {"mamba": "tab:blue", "dreamer-tune": "tab:orange", "dreamer-vanilla": "tab:green",
                   "rl2": "tab:purple", "varibad": "tab:brown", "varibad-local": "tab:pink", "hyperx": "tab:olive"}
@@ -55,14 +56,26 @@ def _group_curves(group: Group, x_key: str, scale: float) -> list[tuple[np.ndarr
     return curves
 
 
-def learning_curves(sweep: Sweep, env: str, path: Path) -> Path | None:
+def x_scale(ends: list[float]) -> tuple[str, float | None]:
+    """The x scale for curves whose x ranges end at ``ends``: ('linear', None), or ('symlog', linthresh) when the
+    longest is more than LENGTH_RATIO times the shortest, which on a shared linear axis would be squeezed against
+    the y axis (a 20k-step run beside a 20M-step one is 0.1% of the width). Symlog rather than log because curves
+    start at step 0: linear below a tenth of the shortest range, logarithmic above, so the shortest curve keeps
+    about two decades' width of the axis."""
+    positive = [end for end in ends if end > 0]
+    if len(positive) < 2 or max(positive) <= LENGTH_RATIO * min(positive):
+        return "linear", None
+    return "symlog", min(positive) / LENGTH_RATIO
+
+
+def learning_curve_figure(sweep: Sweep, env: str) -> Figure | None:
     """Held-out return during training against real env steps and against wall-clock hours: per preset the mean
-    over seeds (line) and min..max over seeds (band), dashed: the paper's number for that method; None when no
-    run of ``env`` has a curve."""
+    over seeds (line) and min..max over seeds (band), dashed: the paper's number for that method; each x axis
+    scaled by `x_scale`; None when no run of ``env`` has a curve."""
     colours = preset_colours(sweep.presets)
     figure = Figure(figsize=(11, 3.8), layout="constrained")
     by_steps, by_time = figure.subplots(1, 2)
-    drawn = False
+    ranges: dict[object, list[tuple[float, float]]] = {by_steps: [], by_time: []}  # each preset's drawn x range
     for preset in sweep.presets:
         group = sweep.group(env, preset)
         if group is None:
@@ -76,22 +89,33 @@ def learning_curves(sweep: Sweep, env: str, path: Path) -> Path | None:
             axes.plot(grid, mean, color=colours[preset], linewidth=1.8, label=label, marker="o" if grid.size == 1
                       else None)
             axes.fill_between(grid, low, high, color=colours[preset], alpha=0.18, linewidth=0)
-            drawn = True
+            ranges[axes].append((float(grid[0]), float(grid[-1])))
         number = paper_number(env, preset, group.env_id)
         if number is not None:
             by_steps.axhline(number.mean, color=colours[preset], linestyle="--", linewidth=1,
                              label=f"paper {number.method}: {number.mean:.1f}")
-    if not drawn:
+    if not ranges[by_steps] and not ranges[by_time]:
         return None
-    by_steps.set_xlabel("real env steps")
-    by_steps.xaxis.set_major_formatter(EngFormatter(sep=""))
-    by_time.set_xlabel("wall-clock hours")
-    for axes in (by_steps, by_time):
+    for axes, label in ((by_steps, "real env steps"), (by_time, "wall-clock hours")):
+        kind, linthresh = x_scale([end for _, end in ranges[axes]])
+        if kind == "symlog":
+            axes.set_xscale("symlog", linthresh=linthresh)
+            # the limits as drawn: autoscaling may have run on the linear scale (its margin reached -1M steps)
+            axes.set_xlim(min(start for start, _ in ranges[axes]), max(end for _, end in ranges[axes]))
+            label += " (log scale: runs of very different lengths)"
+        axes.set_xlabel(label)
         axes.set_ylabel("held-out mean return")
         axes.grid(alpha=0.3)
+    by_steps.xaxis.set_major_formatter(EngFormatter(sep=""))
     by_steps.legend(fontsize=8, loc="best")
     figure.suptitle(f"{env}: learning curves (line: mean over seeds, band: min..max over seeds)", fontsize=11)
-    return _save(figure, path)
+    return figure
+
+
+def learning_curves(sweep: Sweep, env: str, path: Path) -> Path | None:
+    """`learning_curve_figure` saved as a PNG at ``path``; None when there is no curve to draw."""
+    figure = learning_curve_figure(sweep, env)
+    return None if figure is None else _save(figure, path)
 
 
 def sub_episode_bars(sweep: Sweep, path: Path, checkpoint: str) -> Path | None:
