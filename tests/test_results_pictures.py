@@ -111,6 +111,72 @@ def test_a_policy_meta_episode_on_prn_sees_what_training_sees(tmp_path):
     assert drawn["picture"] == tmp_path / "prn.png" and drawn["picture"].is_file() and drawn["gif"] is None
 
 
+SCRIPTED_AND_TRAINED = ["PRN", "PRN-Wind", "EscapeRoom", "Rooms-3", "mamba_rl/Rooms2-v0"]
+
+
+def tasks_equal(a, b) -> bool:
+    import jax
+
+    leaves_a, tree_a = jax.tree_util.tree_flatten(a)
+    leaves_b, tree_b = jax.tree_util.tree_flatten(b)
+    return tree_a == tree_b and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(leaves_a, leaves_b))
+
+
+@pytest.mark.parametrize("env_id", SCRIPTED_AND_TRAINED)
+def test_scripted_and_trained_pictures_draw_the_same_task_by_default(env_id):
+    """`envs --show ID` and `eval RUN --show` of a run on ID picture the same goal / door / layout."""
+    from mamba_rl.viz.trajectories import scripted_meta_episode
+
+    config = make_config("mamba", env_id, {})
+    env = make_env(config, 1, 0)
+    action = np.array(0) if env.discrete else np.zeros(env.action_dim)  # stand still: only the task matters here
+    env.close()
+    trained = policy_meta_episode(ConstantPolicy(config, action))
+    scripted = scripted_meta_episode(env_id)
+    assert tasks_equal(scripted["task"], trained["task"]), (scripted["task"], trained["task"])
+    other = scripted_meta_episode(env_id, seed=1)["task"]
+    assert not tasks_equal(other, trained["task"])  # the tasks differ by seed: the match above is not by chance
+
+
+def test_scripted_and_trained_pictures_default_to_one_task_seed(tmp_path):
+    import inspect
+
+    from mamba_rl.viz.policy_pictures import held_out_task
+    from mamba_rl.viz.trajectories import PICTURE_TASK_SEED, draw_scripted_meta_episode, scripted_meta_episode
+
+    assert PICTURE_TASK_SEED == HELD_OUT_SEED  # the task set `mamba-rl eval` scores runs on
+    for function in (draw_policy_meta_episode, policy_meta_episode, held_out_task, scripted_meta_episode):
+        parameters = inspect.signature(function).parameters
+        seed = parameters["task_seed"] if "task_seed" in parameters else parameters["seed"]
+        assert seed.default == PICTURE_TASK_SEED, function.__name__
+    assert draw_scripted_meta_episode("PRN", None, tmp_path / "prn.png")["seed"] == PICTURE_TASK_SEED
+
+
+def test_reacher_scripted_and_trained_pictures_draw_the_same_task():
+    pytest.importorskip("dm_control")
+    from mamba_rl.envs.families.reacher.picture import scripted_reacher_meta_episode
+    from mamba_rl.viz.trajectories import PICTURE_TASK_SEED
+
+    config = make_config("mamba", "Reacher-2", {"env_kwargs": {"sub_episode_length": 3, "num_sub_episodes": 2}})
+    trained = policy_meta_episode(ConstantPolicy(config, np.zeros(2)))
+    assert trained["env_id"] == "Reacher-2" and len(trained["paths"]) == 2
+    scripted = scripted_reacher_meta_episode("mamba_rl/Reacher2-v0", PICTURE_TASK_SEED)  # what draw(seed=None) runs
+    np.testing.assert_array_equal(np.asarray(scripted["task"]), np.asarray(trained["task"]))
+
+
+def test_a_trained_2d_picture_names_the_goal_labels_its_axes_and_is_titled_by_alias():
+    from mamba_rl.viz.trajectories import meta_episode_figure
+
+    config = make_config("mamba", "mamba_rl/Rooms3-v0", {"env_kwargs": {"sub_episode_length": 6}})
+    episode = policy_meta_episode(ConstantPolicy(config, np.array(2)))  # action 2: right, along the corridor
+    figure = meta_episode_figure(episode, who="trained policy")
+    texts = [text.get_text() for legend in figure.legends for text in legend.get_texts()]
+    assert any("goal" in text for text in texts) and any("start" in text for text in texts), texts
+    axes = figure.axes[0]
+    assert axes.get_xlabel().strip() and axes.get_ylabel().strip()
+    assert axes.get_title().startswith("Rooms-3, trained policy:")
+
+
 def test_write_gif_strides_and_scales_the_frames(tmp_path):
     frames = np.zeros((10, 8, 8, 3), np.uint8)
     frames[:, :, :, 0] = np.arange(10)[:, None, None] * 20  # each frame its own red

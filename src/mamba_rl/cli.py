@@ -341,7 +341,7 @@ def _show_meta_episode(args: argparse.Namespace) -> int:
     """`envs --show ID`: the picture of the scripted policy's meta-episode on one held-out task."""
     from mamba_rl.viz.trajectories import draw_scripted_meta_episode  # JAX and matplotlib: only for --show
 
-    seed = 0 if args.seed is None else args.seed
+    seed = args.seed  # None: the task `eval --show` draws a trained policy on, so the two pictures compare
     if args.output is not None and args.out is not None:
         raise ValueError("give --output FILE or --out DIR, not both")
     output = args.output or Path(args.out or DEFAULT_PICTURES_DIR) / f"{args.show.replace('/', '_')}_meta_episode.png"
@@ -474,7 +474,8 @@ def _add_envs_parser(sub) -> None:
                    help="PNG to write with --show (default DIR/ID_meta_episode.png, '/' replaced by '_')")
     v.add_argument("--out", metavar="DIR", default=None,
                    help=f"directory for --show's PNG (default {DEFAULT_PICTURES_DIR})")
-    v.add_argument("--seed", type=_seed, default=None, help="seed of the held-out task with --show (default 0)")
+    v.add_argument("--seed", type=_seed, default=None, help="seed of the held-out task with --show (default: the task `eval --show` draws a "
+                        "trained run on)")
     v.set_defaults(func=_envs)
 
 

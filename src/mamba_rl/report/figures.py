@@ -159,9 +159,10 @@ def sub_episode_bars(sweep: Sweep, path: Path, checkpoint: str) -> Path | None:
     return _save(figure, path)
 
 
-def meta_episode_picture(env_id: str, path: Path, seed: int = 0) -> tuple[Path | None, str]:
+def meta_episode_picture(env_id: str, path: Path, seed: int | None = None) -> tuple[Path | None, str]:
     """The scripted reference policy's meta-episode on one held-out task of ``env_id`` (the pictures of
-    `mamba-rl envs --show`); returns (path, '') or (None, why there is none)."""
+    `mamba-rl envs --show`; None: the task the trained policy's picture shows); returns (path, '') or (None, why
+    there is none)."""
     from mamba_rl.viz.trajectories import draw_scripted_meta_episode  # JAX: only when pictures are drawn
 
     try:

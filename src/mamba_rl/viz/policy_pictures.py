@@ -1,7 +1,9 @@
 """A trained policy's meta-episode, drawn with the pictures `mamba-rl envs --show` draws for the scripted policies.
 
 ``policy_meta_episode(policy, task_seed)`` runs a loaded ``Policy`` (deterministic: the actor's mode) for one
-meta-episode on the first held-out task drawn from ``task_seed`` and records where the agent went;
+meta-episode on the first held-out task drawn from ``task_seed`` (by default ``PICTURE_TASK_SEED``, the task the
+scripted policy's `mamba-rl envs --show` picture is drawn on, so that the two pictures compare) and records where
+the agent went;
 ``draw_policy_meta_episode(policy, out_dir, ...)`` saves that picture as a PNG (and, for an image env, the
 agent's view step by step as a GIF) and returns the paths and returns. `mamba-rl eval RUN_DIR --show` calls it.
 
@@ -30,9 +32,9 @@ from mamba_rl.envs.observations import IMAGE_KEY
 from mamba_rl.envs.families import family_specs
 from mamba_rl.envs.family import FamilySpec, load_target
 from mamba_rl.envs.registry import alias_of, canonical_id, family_of, make_functional, make_vector
-from mamba_rl.evaluate import HELD_OUT_SEED, Policy
+from mamba_rl.evaluate import Policy
 from mamba_rl.run_setup import make_env
-from mamba_rl.viz.trajectories import plot_meta_episode, scripted_family
+from mamba_rl.viz.trajectories import PICTURE_TASK_SEED, plot_meta_episode, scripted_family
 
 WHO = "trained policy"
 GIF_FRAMES_PER_SECOND = 20
@@ -62,8 +64,9 @@ class _RecordPositions(gymnasium.Wrapper):
 # ----------------------------------------------------------------------------------------------
 
 
-def held_out_task(policy: Policy, task_seed: int = HELD_OUT_SEED) -> Any:
-    """The first task of the held-out set drawn from ``task_seed`` (`mamba-rl eval`'s tasks for its seed)."""
+def held_out_task(policy: Policy, task_seed: int = PICTURE_TASK_SEED) -> Any:
+    """The first task of the held-out set drawn from ``task_seed`` (`mamba-rl eval`'s tasks for its seed); the
+    scripted picture's task for the same seed (``trajectories.scripted_meta_episode``)."""
     env = make_env(policy.config, 1, task_seed)
     try:
         return env.sample_tasks(1, task_seed)[0]
@@ -71,7 +74,7 @@ def held_out_task(policy: Policy, task_seed: int = HELD_OUT_SEED) -> Any:
         env.close()
 
 
-def policy_meta_episode(policy: Policy, task_seed: int = HELD_OUT_SEED) -> dict[str, Any]:
+def policy_meta_episode(policy: Policy, task_seed: int = PICTURE_TASK_SEED) -> dict[str, Any]:
     """One meta-episode of ``policy`` on the first held-out task of ``task_seed``.
 
     Returns a dict with ``kind`` ("2d" or "physics"), ``env_id``, ``task``, ``sub_episode_returns`` f64[K],
@@ -198,7 +201,7 @@ def write_gif(frames: np.ndarray, path: str | Path, max_frames: int = 300, scale
     return path
 
 
-def draw_policy_meta_episode(policy: Policy, out_dir: str | Path, task_seed: int = HELD_OUT_SEED,
+def draw_policy_meta_episode(policy: Policy, out_dir: str | Path, task_seed: int = PICTURE_TASK_SEED,
                              name: str = "policy_meta_episode", gif: bool = True) -> dict[str, Any]:
     """Run ``policy`` for one meta-episode on the first held-out task of ``task_seed`` and save its picture as
     ``out_dir/NAME.png`` and, for an image env (when ``gif``), the agent's view as ``out_dir/NAME.gif``.

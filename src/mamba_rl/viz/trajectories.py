@@ -9,9 +9,16 @@ is steps k*T .. (k+1)*T - 1.
 
 The picture: the task (each family draws its own: ``ScriptedPicture.draw_task`` in its ``picture.py``) and
 the trajectory, sub-episode 1 in red, 2 in green, 3 in blue (further ones in further colours), each
-sub-episode's return in the legend and the total in the title. Earlier sub-episodes are drawn with wider
-lines, and Rooms paths slightly offset from each other (``ScriptedPicture.path_spread``), so that a path
-retraced in a later sub-episode leaves the earlier one visible.
+sub-episode's return in the legend and the total in the title, titled by the env's alias (``Rooms-3``, never
+``mamba_rl/Rooms3-v0``). The legend also names the task's marks (the goal, the start) and the axes say what the
+coordinates are, so that a picture reads without the docs. Earlier sub-episodes are drawn with wider lines, a
+path that retraces an earlier one is dashed (then dotted, dash-dotted), and Rooms paths are slightly offset from
+each other (``ScriptedPicture.path_spread``), so that a path retraced in a later sub-episode leaves the earlier
+one visible.
+
+Every picture, scripted or trained, is drawn on the task ``sample_tasks(1, seed)[0]`` with ``seed`` defaulting
+to ``PICTURE_TASK_SEED``: the first task of the held-out set that `mamba-rl eval` scores runs on. So the
+scripted policy's picture and any trained run's picture of one env show the same goal, door or layout.
 """
 
 from __future__ import annotations
@@ -24,12 +31,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
 from mamba_rl.envs.core import FunctionalEnv, jax_key_from_rng, to_numpy_tree
 from mamba_rl.envs.family import FamilySpec, ScriptedPicture, load_target
 from mamba_rl.envs.families import family_specs
 from mamba_rl.envs.meta import augment_observation
 from mamba_rl.envs.registry import alias_of, canonical_id, family_of, make_functional
+from mamba_rl.evaluate import HELD_OUT_SEED
 
 SUB_EPISODE_COLOURS = (
     "tab:red", "tab:green", "tab:blue", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan",
@@ -37,6 +46,14 @@ SUB_EPISODE_COLOURS = (
 )
 TASK_COLOUR = "gold"  # goals and doors: not a sub-episode colour, so the task never reads as a trajectory
 WALL_COLOUR = "0.3"
+MARKER_COLOUR = "0.35"  # the legend's start / end markers: they stand for every sub-episode's colour
+PATH_GID = "sub-episode path"  # tags the path lines, so that a later path can tell that it retraces one
+# A retracing path's style, by how many earlier paths it retraces: the gaps show the wider path under it.
+RETRACE_LINESTYLES = ((0, (5.0, 2.5)), (0, (1.0, 1.5)), (0, (6.0, 2.0, 1.0, 2.0)))
+RETRACE_END_MARKERS = ("+", "1", "4")  # distinct from the first path's "x" where both end on the same spot
+RETRACE_TOLERANCE = 0.03  # a point retraces a path within this fraction of the paths' extent
+RETRACE_SHARE = 0.75  # a path retraces another when this share of its length does (a common end alone does not)
+PICTURE_TASK_SEED = HELD_OUT_SEED  # scripted and trained pictures: the first task of `mamba-rl eval`'s set
 
 
 def scripted_family(env: FunctionalEnv) -> FamilySpec | None:
@@ -94,10 +111,11 @@ def _resolve(env_id: str, env_kwargs: dict) -> tuple[FunctionalEnv, FamilySpec]:
     return make_functional(env_id, **env_kwargs), family
 
 
-def scripted_meta_episode(env_id: str, seed: int = 0, **env_kwargs: Any) -> dict[str, Any]:
+def scripted_meta_episode(env_id: str, seed: int = PICTURE_TASK_SEED, **env_kwargs: Any) -> dict[str, Any]:
     """Run the family's scripted reference policy for one meta-episode of one held-out task.
 
-    The task is ``FunctionalVectorEnv(...).sample_tasks(1, seed)[0]``; the same seed also drives the env's
+    The task is ``FunctionalVectorEnv(...).sample_tasks(1, seed)[0]`` (by default the task a trained run's
+    picture shows, ``policy_pictures.held_out_task``); the same seed also drives the env's
     randomness (wind, Escape Room starts). ``env_kwargs`` go to the env's constructor. Returns a dict:
     env_id, family, env (the FunctionalEnv), task (numpy), seed, sub_episode_length (T), num_sub_episodes (K),
     positions f32[H, 2] (after each step; Rooms: the cell), start_positions f32[K, 2], sub_episode int[H]
@@ -134,23 +152,79 @@ def scripted_meta_episode(env_id: str, seed: int = 0, **env_kwargs: Any) -> dict
 # ----------------------------------------------------------------------------------------------
 
 
+def _distances_to_path(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """The distance of each point f[n, 2] to the polyline ``path`` f[m, 2] (to its segments, not only its vertices,
+    so that a path sampled at other steps along the same line still counts as on it)."""
+    if len(path) == 1:
+        return np.linalg.norm(points - path[0], axis=-1)
+    starts, ends = path[:-1], path[1:]  # [m - 1, 2]
+    along = ends - starts
+    squared = np.maximum((along**2).sum(-1), 1e-24)
+    fraction = np.clip(((points[:, None] - starts[None]) * along[None]).sum(-1) / squared, 0.0, 1.0)  # [n, m - 1]
+    nearest = starts[None] + fraction[..., None] * along[None]
+    return np.linalg.norm(points[:, None] - nearest, axis=-1).min(axis=1)
+
+
+def _evenly_along(path: np.ndarray, count: int = 200) -> np.ndarray:
+    """``count`` points spaced evenly by distance along ``path`` f[m, 2] (the path itself where it does not move):
+    steps spent standing still (on a goal) would otherwise outweigh the way there."""
+    lengths = np.linalg.norm(np.diff(path, axis=0), axis=-1)
+    if len(path) < 2 or lengths.sum() <= 0:
+        return path
+    along = np.concatenate([[0.0], np.cumsum(lengths)])
+    at = np.linspace(0.0, along[-1], count)
+    return np.stack([np.interp(at, along, path[:, axis]) for axis in range(2)], axis=-1)
+
+
+def retraced_paths(axes, trail: np.ndarray) -> int:
+    """How many of the paths already drawn on ``axes`` (``draw_sub_episode_path``'s) ``trail`` mostly retraces:
+    RETRACE_SHARE of its length or more within RETRACE_TOLERANCE of the paths' extent from that path."""
+    earlier = [np.asarray(line.get_xydata(), np.float64) for line in axes.get_lines() if line.get_gid() == PATH_GID]
+    if not earlier:
+        return 0
+    points = np.asarray(trail, np.float64)[:, :2]
+    every = np.concatenate([points, *earlier])
+    tolerance = RETRACE_TOLERANCE * max(float((every.max(0) - every.min(0)).max()), 1e-9)
+    spread = _evenly_along(points)
+    return sum(float(np.mean(_distances_to_path(spread, path) <= tolerance)) >= RETRACE_SHARE for path in earlier)
+
+
+def path_marker_handles() -> list[Line2D]:
+    """Legend entries for the ``o`` / ``x`` that every path starts and ends with."""
+    return [Line2D([], [], marker="o", markersize=4, color=MARKER_COLOUR, linestyle="none", label="sub-episode start"),
+            Line2D([], [], marker="x", markersize=6, color=MARKER_COLOUR, linestyle="none", label="sub-episode end")]
+
+
 def draw_sub_episode_path(axes, trail, k: int, num_sub_episodes: int, label: str, base_width: float = 1.2) -> None:
-    """Sub-episode ``k``'s path ``trail`` [steps, >= 2] (x, y first) in its colour, from ``o`` to ``x``; earlier
-    sub-episodes are drawn wider, so a path retraced later leaves the earlier one visible."""
+    """Sub-episode ``k``'s path ``trail`` [steps, >= 2] (x, y first) in its colour, from ``o`` to ``x``.
+
+    Earlier sub-episodes are drawn wider, and a path that retraces earlier ones (a policy that found the goal
+    goes the same way each time) is dashed, then dotted, dash-dotted, with another end marker, so that neither it
+    nor the path under it is hidden. The first path (k = 0) also puts the ``o`` / ``x`` markers in the legend of
+    the axes, so that every picture drawing paths explains them."""
     colour = SUB_EPISODE_COLOURS[k % len(SUB_EPISODE_COLOURS)]
     linewidth = base_width + 1.3 * (num_sub_episodes - 1 - k)
-    axes.plot(trail[:, 0], trail[:, 1], color=colour, linewidth=linewidth, label=label)
+    trail = np.asarray(trail)
+    repeats = retraced_paths(axes, trail)
+    linestyle = "-" if repeats == 0 else RETRACE_LINESTYLES[(repeats - 1) % len(RETRACE_LINESTYLES)]
+    end_marker = "x" if repeats == 0 else RETRACE_END_MARKERS[(repeats - 1) % len(RETRACE_END_MARKERS)]
+    if k == 0:
+        for handle in path_marker_handles():  # artists without data: they show in the legend only
+            axes.add_line(handle)
+    axes.plot(trail[:, 0], trail[:, 1], color=colour, linewidth=linewidth, linestyle=linestyle, label=label,
+              gid=PATH_GID)
     axes.plot(*trail[0, :2], marker="o", markersize=4, color=colour)
-    axes.plot(*trail[-1, :2], marker="x", markersize=6, color=colour)
+    axes.plot(*trail[-1, :2], marker=end_marker, markersize=6 if repeats == 0 else 8, color=colour)
 
 
-def plot_meta_episode(episode: dict[str, Any], path: str | Path, dpi: int = 80, who: str = "scripted policy") -> Path:
-    """Save the picture of a ``scripted_meta_episode`` result (or any policy's meta-episode in its format: ``who``
-    names the policy in the title) as a PNG at ``path``; returns the path."""
+def meta_episode_figure(episode: dict[str, Any], who: str = "scripted policy") -> Figure:
+    """The picture of a ``scripted_meta_episode`` result (or any policy's meta-episode in its format: ``who``
+    names the policy in the title) as a matplotlib Figure: the task, the paths, a legend naming the task's marks
+    and the paths, labelled axes, and a title naming the env by its alias."""
     env, task = episode["env"], episode["task"]
     family = scripted_family(env).scripted
     num_sub_episodes = episode["num_sub_episodes"]
-    figure = Figure(figsize=family.figure_size(env))
+    figure = Figure(figsize=family.figure_size(env), layout="constrained")  # makes room for the legend below
     axes = figure.add_subplot()
     family.draw_task(axes, env, task)
     for k in range(num_sub_episodes):
@@ -160,19 +234,31 @@ def plot_meta_episode(episode: dict[str, Any], path: str | Path, dpi: int = 80, 
         label = f"sub-episode {k + 1}: return {episode['sub_episode_returns'][k]:.1f}"
         draw_sub_episode_path(axes, trail, k, num_sub_episodes, label)
     axes.set_aspect("equal")
+    # the family's draw_task names its axes and labels its marks (the goal, the start); plain x / y otherwise
+    axes.set_xlabel(axes.get_xlabel() or "x", fontsize=8)
+    axes.set_ylabel(axes.get_ylabel() or "y", fontsize=8)
+    axes.tick_params(labelsize=7)
     axes.set_title(f"{alias_of(canonical_id(episode['env_id']))}, {who}: return {episode['return']:.1f}", fontsize=10)
-    axes.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=min(num_sub_episodes, 3), fontsize=8,
-                frameon=False)
+    handles, _ = axes.get_legend_handles_labels()  # the task's marks, the path markers, then the paths
+    figure.legend(handles=handles, loc="outside lower center", ncol=2, fontsize=7, frameon=False)
+    return figure
+
+
+def plot_meta_episode(episode: dict[str, Any], path: str | Path, dpi: int = 80, who: str = "scripted policy") -> Path:
+    """Save ``meta_episode_figure(episode, who)`` as a PNG at ``path``; returns the path."""
+    figure = meta_episode_figure(episode, who)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=dpi, bbox_inches="tight", format="png")
     return path
 
 
-def draw_scripted_meta_episode(env_id: str, seed: int, path: str | Path) -> dict[str, Any]:
-    """`mamba-rl envs --show ID`: the scripted policy's meta-episode on held-out task ``seed``, drawn at ``path``
-    by the family's own picture (a physics family's ``FamilySpec.picture``) or by ``plot_meta_episode``. Returns
+def draw_scripted_meta_episode(env_id: str, seed: int | None, path: str | Path) -> dict[str, Any]:
+    """`mamba-rl envs --show ID`: the scripted policy's meta-episode on held-out task ``seed`` (None:
+    PICTURE_TASK_SEED, the task `mamba-rl eval --show` draws a trained run on), drawn at ``path`` by the family's
+    own picture (a physics family's ``FamilySpec.picture``) or by ``plot_meta_episode``. Returns
     ``{"path", "seed", "return", "sub_episode_returns"}``; ValueError for an id without a scripted policy."""
+    seed = PICTURE_TASK_SEED if seed is None else seed
     family = family_of(env_id)
     if family is None or (family.picture is None and family.scripted is None):
         aliases = [env.alias for spec in family_specs() if spec.picture or spec.scripted for env in spec.ids]

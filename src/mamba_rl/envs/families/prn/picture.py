@@ -15,12 +15,16 @@ def draw_task(axes, env: PointRobotNavigation, task) -> None:
     from mamba_rl.viz.trajectories import TASK_COLOUR
 
     angles = np.linspace(0.0, np.pi, 200)
-    axes.plot(np.cos(angles), np.sin(angles), color="0.6", linestyle="--", linewidth=1)
-    axes.add_patch(Circle(tuple(task.goal), env.goal_radius, color=TASK_COLOUR, alpha=0.5))
+    axes.plot(np.cos(angles), np.sin(angles), color="0.6", linestyle="--", linewidth=1,
+              label="where goals are drawn (the half circle)")
+    axes.add_patch(Circle(tuple(task.goal), env.goal_radius, color=TASK_COLOUR, alpha=0.5,
+                          label=f"goal (radius {env.goal_radius:g})"))
     axes.plot(*task.goal, marker="*", markersize=8, color="darkgoldenrod", linestyle="none")
-    axes.plot(0.0, 0.0, marker="s", markersize=4, color="black")  # the start of every sub-episode
+    axes.plot(0.0, 0.0, marker="s", markersize=4, color="black", linestyle="none", label="start (the origin)")
     axes.set_xlim(-1.4, 1.4)
     axes.set_ylim(-0.4, 1.4)
+    axes.set_xlabel("x")
+    axes.set_ylabel("y")
 
 
 def position(env_state) -> jax.Array:

@@ -107,23 +107,29 @@ def draw_episode(episode: dict[str, Any], env_id: str, path: Path, who: str = "s
 def _draw_arena(axes, episode: dict[str, Any]) -> None:
     angles = np.linspace(0.0, 2 * np.pi, 400)
     reach = UPPER_ARM_LENGTH + FOREARM_LENGTH
-    axes.plot(reach * np.cos(angles), reach * np.sin(angles), color="0.75", linestyle=":", linewidth=1)
+    axes.plot(reach * np.cos(angles), reach * np.sin(angles), color="0.75", linestyle=":", linewidth=1,
+              label=f"the arm's reach ({reach:g} m)")
     axes.plot(GOAL_DISC_RADIUS * np.cos(angles), GOAL_DISC_RADIUS * np.sin(angles), color="0.55",
-              linestyle="--", linewidth=1)
+              linestyle="--", linewidth=1, label=f"where goals are drawn (radius {GOAL_DISC_RADIUS:g} m)")
     env, goals = episode["env"], episode["task"]
+    goal_label = "goal" if len(goals) == 1 else "goals (numbered: the order they pay)"
     for index, goal in enumerate(goals):
-        axes.add_patch(Circle(tuple(goal), env.goal_radius, color=TASK_COLOUR, alpha=0.55, linewidth=0))
+        axes.add_patch(Circle(tuple(goal), env.goal_radius, color=TASK_COLOUR, alpha=0.55, linewidth=0,
+                              label=f"{goal_label}, radius {env.goal_radius:g} m" if index == 0 else None))
         if len(goals) > 1:
             axes.text(*goal, str(index + 1), ha="center", va="center", fontsize=9, color="saddlebrown",
                       fontweight="bold", zorder=5)  # above the paths, which often end on the goal
     shoulder, wrist = START_JOINT_ANGLES
     elbow = UPPER_ARM_LENGTH * np.array([np.cos(shoulder), np.sin(shoulder)])
     arm = np.stack([np.zeros(2), elbow, forward_kinematics(START_JOINT_ANGLES)])
-    axes.plot(arm[:, 0], arm[:, 1], color="0.35", linewidth=2.5, solid_capstyle="round", alpha=0.6)
-    axes.plot(0.0, 0.0, marker="s", markersize=5, color="black")  # the shoulder
+    axes.plot(arm[:, 0], arm[:, 1], color="0.35", linewidth=2.5, solid_capstyle="round", alpha=0.6,
+              label="arm at its start pose")
+    axes.plot(0.0, 0.0, marker="s", markersize=5, color="black", linestyle="none", label="shoulder")
     axes.set_xlim(-_VIEW_HALF_WIDTH, _VIEW_HALF_WIDTH)
     axes.set_ylim(-_VIEW_HALF_WIDTH, _VIEW_HALF_WIDTH)
     axes.set_aspect("equal")
+    axes.set_xlabel("x (m)", fontsize=8)
+    axes.set_ylabel("y (m)", fontsize=8)
     axes.tick_params(labelsize=7)
 
 
@@ -132,7 +138,7 @@ def _draw_paths(axes, episode: dict[str, Any]) -> None:
     for k, trail in enumerate(paths):
         label = f"sub-episode {k + 1}: return {episode['sub_episode_returns'][k]:.1f}"
         draw_sub_episode_path(axes, trail, k, len(paths), label, base_width=1.0)
-    axes.legend(loc="upper center", bbox_to_anchor=(0.5, -0.07), ncol=1, fontsize=8, frameon=False)
+    axes.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2, fontsize=7, frameon=False)
 
 
 def _draw_observation(axes, episode: dict[str, Any]) -> None:

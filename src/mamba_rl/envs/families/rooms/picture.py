@@ -22,13 +22,19 @@ def draw_task(axes, env: Rooms, task) -> None:
     shade = np.where(floor, 1.0, 0.3)[..., None].repeat(3, axis=-1)
     axes.imshow(shade, origin="lower", extent=(-0.5, env.width - 0.5, -0.5, ROOM_SIZE - 0.5), interpolation="nearest")
     for index, (x, y) in enumerate(np.asarray(goal_cells(jnp.asarray(task.goal_corners)))):
-        axes.add_patch(Rectangle((x - 0.5, y - 0.5), 1.0, 1.0, color=TASK_COLOUR, alpha=0.6))
+        axes.add_patch(Rectangle((x - 0.5, y - 0.5), 1.0, 1.0, color=TASK_COLOUR, alpha=0.6,
+                                 label="goal cells (numbered: the order they pay)" if index == 0 else None))
         axes.text(x, y, str(index + 1), ha="center", va="center", fontsize=9, color="saddlebrown")
     axes.text(*START_CELL, "S", ha="center", va="center", fontsize=9, color="black")
+    # legend entries for what the image and the text draw (artists without data: the legend only)
+    axes.plot([], [], marker="$S$", markersize=7, color="black", linestyle="none", label="start cell")
+    axes.add_patch(Rectangle((0, 0), 0, 0, color=str(0.3), label="wall"))
     axes.set_xlim(-0.5, env.width - 0.5)
     axes.set_ylim(-0.5, ROOM_SIZE - 0.5)
     axes.set_xticks([])
     axes.set_yticks([])
+    axes.set_xlabel("x (cell)")
+    axes.set_ylabel("y (cell)")
 
 
 def position(env_state) -> jax.Array:
