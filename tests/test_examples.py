@@ -34,13 +34,13 @@ def test_the_corridor_env_is_a_task_family():
     env = GoalCorridor()
     tasks = {env.sample_task(np.random.default_rng(seed)) for seed in range(20)}
     assert tasks == {-1.0, 1.0}
-    for goal in (-1.0, 1.0):  # going to the paying end pays, the other end does not
+    for goal in (-1.0, 1.0):  # going to the goal pays, going to the other end costs as much
         env.set_task(goal)
         env.reset()
-        rewards = [env.step([goal])[1] for _ in range(20)]
-        assert sum(rewards) >= 10
+        towards = sum(env.step([goal])[1] for _ in range(20))
         env.reset()
-        assert sum(env.step([-goal])[1] for _ in range(20)) == 0
+        away = sum(env.step([-goal])[1] for _ in range(20))
+        assert towards > 15 and away == pytest.approx(-towards)
 
 
 @pytest.mark.slow

@@ -1,8 +1,9 @@
 """A task family of your own, as mamba-rl takes it: a plain Gymnasium env plus `sample_task` and `set_task`.
 
-Goal corridor: the agent starts at 0 on a line from -1 to 1, and one of the two ends (the task) pays +1 per step
-spent within 0.1 of it. The observation is the position only, so the agent has to find out which end pays in its
-first sub-episode and go straight there in the next ones: the smallest problem where meta-learning pays off.
+Goal corridor: the agent starts at 0 on a line from -1 to 1, and one of the two ends is the goal (the task). Each
+step pays 1 - |position - goal|: from +1 near the goal down to -1 at the other end. The observation is the position
+only, so the agent must tell the goal from the rewards it gets (one step towards an end says whether it is the
+goal) and then go there: a task-ignoring policy scores 0 on average, one that infers the task ~17 per sub-episode.
 
     cd examples/own_env
     ../../.venv/bin/mamba-rl train --env corridor:GoalCorridor-v0 --preset mamba-tiny \\
@@ -44,7 +45,7 @@ class GoalCorridor(gymnasium.Env):
     def step(self, action):
         move = float(np.clip(np.asarray(action, np.float32).reshape(-1)[0], -1.0, 1.0))
         self.position = float(np.clip(self.position + self.speed * move, -1.0, 1.0))
-        reward = 1.0 if abs(self.position - self.goal) < 0.1 else 0.0
+        reward = 1.0 - abs(self.position - self.goal)
         return np.array([self.position], np.float32), reward, False, False, {}
 
 
