@@ -130,6 +130,29 @@ def test_rl2_run_directory_ctrl_c_exact_resume_and_eval(tmp_path, capsys):
     assert written["task_set_hash"] == final[0]["task_set_hash"]
 
 
+def test_max_hours_ends_a_run_with_its_final_evaluation_and_a_resume_may_raise_it(tmp_path, capsys):
+    from mamba_rl.sweep import plan_sweep
+
+    # the wall-clock budget (the loop's, so any agent's): spent after the first iteration, then the final evaluation
+    run = tmp_path / "PRN" / "rl2" / "seed_0"  # where a sweep of PRN x rl2 puts seed 0
+    assert cli.main(["train", "--env", "PRN", "--preset", "rl2", "--steps", "9600", "--logdir", str(run),
+                     "--no-progress", "--set", "max_hours=1e-9", *TINY]) == 0
+    assert "wall-clock budget of 1e-09 h reached at env step 2,400 of 9,600" in capsys.readouterr().out
+    final = json.loads((run / "eval_final.json").read_text())
+    assert final["stopped_by"] == "max_hours" and final["env_steps"] == 2400
+    # a sweep with the same budget counts it done; one that raises max_hours resumes it
+    overrides = {"max_hours": 1e-9, "baseline": {"num_tasks": 8, "num_minibatches": 4}, "eval_tasks": 10,
+                 "eval_every": 2400, "checkpoint_every": 2400, "log_every": 1}
+    [same] = plan_sweep(["PRN"], ["rl2"], [0], 9600, tmp_path, overrides)
+    [raised] = plan_sweep(["PRN"], ["rl2"], [0], 9600, tmp_path, {**overrides, "max_hours": 1.0})
+    assert (same.status, raised.status) == ("done", "interrupted")
+    # --resume may change max_hours, as it may change --steps; the run then goes on to its step budget
+    assert cli.main(["train", "--logdir", str(run), "--resume", "--no-progress", "--set", "max_hours=0"]) == 0
+    final = json.loads((run / "eval_final.json").read_text())
+    assert final["env_steps"] == 9600 and "stopped_by" not in final
+    assert json.loads((run / "config.json").read_text())["max_hours"] == 0
+
+
 def test_sweep_estimates_a_baseline_from_its_iteration_time():
     from mamba_rl.sweep import PlannedRun, Timing, estimate_run_s
 

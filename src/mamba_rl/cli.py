@@ -159,10 +159,10 @@ def _first_given(*values):
     return next(value for value in values if value is not None)
 
 
-def _resumed_budget(args: argparse.Namespace, overrides: dict, run_dirs: list[Path]) -> int | None:
+def _resumed_budget(args: argparse.Namespace, overrides: dict, run_dirs: list[Path]) -> dict:
     """--resume: each config value the command line gives (--env, --preset, --config, --set, --seed, --wandb) must
     equal the one each run was saved with (a flag left out keeps it), so the run's own command line is accepted;
-    only the step budget may change. Returns the new budget (None: keep the saved one)."""
+    only the budget (--steps, max_hours) may change. Returns the budget's changes ({}: keep the saved one)."""
 
     from mamba_rl.envs.registry import canonical_id  # the CLI starts without JAX
     from mamba_rl.run_setup import read_run_config  # the CLI starts without JAX
@@ -171,7 +171,7 @@ def _resumed_budget(args: argparse.Namespace, overrides: dict, run_dirs: list[Pa
     env_id, preset = args.env or given.pop("env_id", None), args.preset or given.pop("preset", None)
     for name in ("env_id", "preset") + (("seed",) if args.seeds is not None else ()):  # --seeds: each run's own
         given.pop(name, None)
-    steps = given.pop("steps", None)
+    budget = {name: given.pop(name) for name in ("steps", "max_hours") if name in given}
     if preset is not None and (not isinstance(preset, str) or preset not in PRESETS):
         raise ConfigError(f"unknown preset {preset!r}; choose one of: {', '.join(PRESETS)}")
     for key in given:
@@ -184,7 +184,7 @@ def _resumed_budget(args: argparse.Namespace, overrides: dict, run_dirs: list[Pa
         saved = read_run_config(run_dir)
         merged = {key: {**getattr(saved, key), **value} if key in MAPPING_FIELDS and isinstance(value, dict) else
                   value for key, value in given.items()}
-        validate(dataclasses.replace(saved, **merged, **({} if steps is None else {"steps": steps})))
+        validate(dataclasses.replace(saved, **merged, **budget))
         differ = []
         if env_id is not None and canonical_id(str(env_id)) != canonical_id(saved.env_id):
             differ.append(f"env_id: saved {saved.env_id!r}, given {env_id!r}")
@@ -198,10 +198,11 @@ def _resumed_budget(args: argparse.Namespace, overrides: dict, run_dirs: list[Pa
             elif value != getattr(saved, key):
                 differ.append(f"{key}: saved {getattr(saved, key)!r}, given {value!r}")
         if differ:
-            raise ConfigError(f"--resume: {run_dir} keeps the config it was saved with (only --steps may change) and "
+            raise ConfigError(f"--resume: {run_dir} keeps the config it was saved with (only --steps and "
+                              f"--set max_hours=H may change) and "
                               f"these flags differ from it; drop or correct them:\n" +
                               "\n".join(f"  {line}" for line in differ))
-    return steps
+    return budget
 
 
 def _eval(args: argparse.Namespace) -> int:

@@ -39,6 +39,9 @@ class Config:
                         "baseline.num_tasks=64; docs/baselines.md)")
     seed: int = _f(0, "seed of every random number in the run")
     steps: int = _f(100_000, "real environment steps to train for")
+    max_hours: float = _f(0.0, "a wall-clock budget beside `steps`: stop once the run has trained this many hours "
+                               "(summed over resumed sessions), at the next safe point, with the final evaluation "
+                               "(0: no limit; a resume may change it, as it may change `steps`)")
     num_envs: int = _f(10, "parallel environments used for collection")
     # --- observation (MAMBA change 1) ---
     reward_in_obs: bool = _f(True, "append the last reward to the observation")
@@ -308,7 +311,7 @@ _POSITIVE = ("steps", "num_envs", "deter", "hidden", "stoch", "classes", "encode
              "cnn_depth", "units", "head_layers", "bins", "batch_size", "chunk_length", "imag_horizon",
              "horizon_bucket", "eval_every", "eval_tasks", "checkpoint_every", "log_every", "scan_unroll",
              "replay_capacity", "model_lr", "actor_lr", "critic_lr", "model_eps", "ac_eps", "model_clip", "ac_clip")
-_NON_NEGATIVE = ("wm_indices", "imag_starts", "conv_chunk", "wm_horizon_steps", "prefill_episodes", "pretrain_updates",
+_NON_NEGATIVE = ("max_hours", "wm_indices", "imag_starts", "conv_chunk", "wm_horizon_steps", "prefill_episodes", "pretrain_updates",
                  "free_bits", "dyn_scale", "rep_scale", "actor_entropy", "train_ratio", "slow_critic_reg")
 _UNIT_INTERVAL = ("unimix", "discount", "lambda_", "retnorm_decay", "slow_critic_fraction", "wm_reward_indices")
 

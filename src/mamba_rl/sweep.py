@@ -201,7 +201,10 @@ def read_status(run: PlannedRun) -> None:
         return
     final_path = run.run_dir / FINAL_EVAL_FILE
     final = _read_json(final_path)  # None when absent (or cut short by a crash: the run is then resumed)
-    if final is not None and final.get("env_steps", 0) >= requested:
+    # done: the step budget reached, or the wall-clock budget (max_hours) that the sweep does not raise
+    out_of_time = final is not None and final.get("stopped_by") == "max_hours" and \
+        0 < run.config.max_hours <= float(saved.get("max_hours") or 0)
+    if final is not None and (final.get("env_steps", 0) >= requested or out_of_time):
         run.status, run.env_steps, run.target_steps = "done", int(final["env_steps"]), int(final["env_steps"])
         return
     checkpointer = Checkpointer(run.run_dir / "checkpoints")
@@ -229,12 +232,16 @@ def _read_json(path: Path) -> dict[str, Any] | None:
 
 
 def config_differences(saved: dict[str, Any], planned: Config) -> list[str]:
-    """Fields in which a run directory's saved config differs from the sweep's, `steps` aside (a resume may raise
-    it) and the env id compared by what it names (an alias and its Gymnasium id are the same env)."""
+    """Fields in which a run directory's saved config differs from the sweep's, the budget (`steps`, `max_hours`)
+    aside (a resume may change it), a field the saved config predates taken at its default, and the env id
+    compared by what it names (an alias and its Gymnasium id are the same env)."""
     from mamba_rl.envs.registry import canonical_id  # the CLI starts without JAX
 
     wanted = json.loads(json.dumps(planned.to_dict()))  # JSON types, as config.json holds them
-    names = sorted(k for k in saved.keys() | wanted.keys() if k != "steps" and saved.get(k) != wanted.get(k))
+    defaults = json.loads(json.dumps(Config().to_dict()))
+    saved = {**{k: v for k, v in defaults.items() if k not in saved}, **saved}
+    names = sorted(k for k in saved.keys() | wanted.keys()
+                   if k not in ("steps", "max_hours") and saved.get(k) != wanted.get(k))
     if "env_id" in names and canonical_id(str(saved.get("env_id"))) == canonical_id(planned.env_id):
         names.remove("env_id")
     return names

@@ -68,7 +68,7 @@ class Agent:
 
 # What a model-free baseline reads of a Config: the run (env, seed, budget, evaluation, checkpoints, logging), and
 # its own hyperparameters in `baseline`.
-RUN_FIELDS = ("agent", "preset", "env_id", "env_kwargs", "seed", "steps", "eval_every", "eval_tasks",
+RUN_FIELDS = ("agent", "preset", "env_id", "env_kwargs", "seed", "steps", "max_hours", "eval_every", "eval_tasks",
               "checkpoint_every", "log_every", "tensorboard", "wandb", "baseline")
 
 _BASELINE = dict(learner="mamba_rl.baselines.learner:run_learner",

@@ -8,9 +8,10 @@ import os
 import shutil
 import sys
 from pathlib import Path
+from typing import Any
 
 from mamba_rl.checkpoint import Checkpointer, CheckpointError
-from mamba_rl.config import Config, ConfigError
+from mamba_rl.config import Config, ConfigError, validate
 from mamba_rl.run_setup import read_run_config
 
 RUN_FILES = ("config.json", "metrics.jsonl", "eval_final.json", "replay", "checkpoints", "tb")  # what a run writes
@@ -35,9 +36,25 @@ def seed_run_dirs(logdir: str | Path, seeds: list[int]) -> list[Path]:
     return [Path(logdir) / f"seed_{seed}" for seed in seeds]
 
 
-def requested_steps(requested: Config | int | None) -> int | None:
-    """The step budget a resume asks for: an int, a Config's `steps`, or None (keep the saved budget)."""
-    return requested if isinstance(requested, int) or requested is None else requested.steps
+BUDGET_FIELDS = ("steps", "max_hours")  # what a resume may change of a run's config
+
+
+def requested_budget(requested: Config | int | dict | None) -> dict[str, Any]:
+    """The budget a resume asks for, as config changes: an int (a step budget), a Config's `steps` and `max_hours`,
+    a dict of those fields, or None (keep the saved budget: {})."""
+    if requested is None:
+        return {}
+    if isinstance(requested, Config):
+        return {name: getattr(requested, name) for name in BUDGET_FIELDS}
+    if isinstance(requested, dict):
+        unknown = sorted(set(requested) - set(BUDGET_FIELDS))
+        if unknown:
+            raise ConfigError(f"a resume may change only the budget ({', '.join(BUDGET_FIELDS)}), not "
+                              f"{', '.join(unknown)}")
+        return dict(requested)
+    if isinstance(requested, int) and not isinstance(requested, bool):
+        return {"steps": requested}
+    raise TypeError(f"a resumed run's budget is an int (steps), a dict or a Config, got {type(requested).__name__}")
 
 
 def start_over_if_unstarted(run_dir: Path) -> Config | None:
@@ -83,14 +100,16 @@ def check_resumable(run_dir: Path, saved: Config, config: Config) -> None:
                           f"{saved.steps:,}")
 
 
-def resumed_config(run_dir: Path, steps: int | None) -> tuple[Config, Config]:
-    """(saved, resumed): the config saved in `run_dir`, and the same with the new step budget `steps` (None keeps
-    it), checked by `check_resumable`."""
+def resumed_config(run_dir: Path, budget: dict[str, Any]) -> tuple[Config, Config]:
+    """(saved, resumed): the config saved in `run_dir`, and the same with the new budget (`requested_budget`'s
+    changes; {} keeps it), checked by `validate` and `check_resumable`."""
     saved = read_run_config(run_dir)
-    config = saved if steps is None else dataclasses.replace(saved, steps=steps)
+    config = dataclasses.replace(saved, **budget)
+    validate(config)
     check_resumable(run_dir, saved, config)
     return saved, config
 
 
-__all__ = ["RUN_FILES", "check_resumable", "check_run_dir", "requested_steps", "resumed_config", "seed_run_dirs",
+__all__ = ["BUDGET_FIELDS", "RUN_FILES", "check_resumable", "check_run_dir", "requested_budget", "resumed_config",
+           "seed_run_dirs",
            "start_over_if_unstarted"]

@@ -35,7 +35,7 @@ from mamba_rl.run_lock import RunLock
 from mamba_rl.run_setup import read_run_config
 from mamba_rl.runs.agents import agent_of
 from mamba_rl.runs.compile_cache import use_persistent_cache
-from mamba_rl.runs.directory import (check_run_dir, requested_steps, resumed_config, seed_run_dirs,
+from mamba_rl.runs.directory import (check_run_dir, requested_budget, resumed_config, seed_run_dirs,
                                      start_over_if_unstarted)
 from mamba_rl.runs.display import Display
 from mamba_rl.runs.learner import Diverged, Every, Rows, TrainingDiverged, finite_or_none, last_good_checkpoint
@@ -156,7 +156,7 @@ class MemoryRun(RunRecord):
         pass
 
 
-def _open_run(requested: Config | int | None, run_dir: Path, resume: bool) -> Run:
+def _open_run(requested: Config | int | dict | None, run_dir: Path, resume: bool) -> Run:
     """Check `run_dir` and take its writer lock; a new run's config, or the resumed run's saved one (with a new
     budget where `requested` gives one)."""
     check_run_dir(run_dir)
@@ -170,12 +170,11 @@ def _open_run(requested: Config | int | None, run_dir: Path, resume: bool) -> Ru
                 raise FileExistsError(f"{run_dir} already holds a run: add --resume to continue it (the same "
                                       f"command line is accepted) or choose another --logdir")
             return Run(run_dir, requested, lock, resuming=False)
-        steps = requested_steps(requested)
+        budget = requested_budget(requested)
         unstarted = start_over_if_unstarted(run_dir)
         if unstarted is not None:  # nothing to resume from: the saved config from the start
-            return Run(run_dir, unstarted if steps is None else dataclasses.replace(unstarted, steps=steps), lock,
-                       resuming=False)
-        saved, config = resumed_config(run_dir, steps)
+            return Run(run_dir, dataclasses.replace(unstarted, **budget), lock, resuming=False)
+        saved, config = resumed_config(run_dir, budget)
         return Run(run_dir, config, lock, resuming=True, config_changed=config != saved)
     except BaseException:
         lock.release(discard_new_dir=not resume)
@@ -209,13 +208,15 @@ class RunLoop:
         return cls.open([config], [run_dir], resume=False, progress=progress)
 
     @classmethod
-    def resume(cls, run_dir: str | Path, steps: int | None = None, progress: bool | str = True) -> RunLoop:
-        """Continue the run in `run_dir` from its `latest` checkpoint, with its saved config; `steps` gives it a new
-        step budget (not below the env steps already done)."""
-        return cls.open([steps], [run_dir], resume=True, progress=progress)
+    def resume(cls, run_dir: str | Path, budget: int | dict | Config | None = None,
+               progress: bool | str = True) -> RunLoop:
+        """Continue the run in `run_dir` from its `latest` checkpoint, with its saved config; `budget` gives it a new
+        one: a step budget (an int, not below the env steps already done), {"steps": ..., "max_hours": ...}, or a
+        Config whose two are taken."""
+        return cls.open([budget], [run_dir], resume=True, progress=progress)
 
     @classmethod
-    def open(cls, configs: list[Config | int | None], run_dirs: list[str | Path], resume: bool = False,
+    def open(cls, configs: list[Config | int | dict | None], run_dirs: list[str | Path], resume: bool = False,
              progress: bool | str = True) -> RunLoop:
         """configs: one per run (with resume=True: None, or a new step budget as an int or a Config's steps);
         several runs are seeds of one config, trained together (they must differ only in `seed`)."""
@@ -244,9 +245,12 @@ class RunLoop:
     def __init__(self, runs: list[RunRecord], progress: bool | str = True, learner: Any = None,
                  max_seconds: float | None = None):
         """runs: `Run`s (their learner built here from their configs) or, with `learner` given, `MemoryRun`s.
-        max_seconds: a wall-clock budget per run (summed over sessions); the loop ends with the final evaluation
-        after the first step that passes it."""
+        max_seconds: a wall-clock budget per run (summed over sessions; default: the runs' `max_hours`, 0 for
+        none); the loop ends with the final evaluation after the first step that passes it."""
+        if max_seconds is None and learner is None and runs[0].config.max_hours > 0:
+            max_seconds = 3600.0 * runs[0].config.max_hours
         self.runs, self.progress, self.max_seconds = runs, progress, max_seconds
+        self.out_of_time = False  # whether the wall-clock budget ended the training (eval_final.json says so)
         # installed while `train` runs; one for all runs: a signal stops them together
         self._stop = StopSignals(install=learner is None)
         self.learner: Any = learner
@@ -351,6 +355,10 @@ class RunLoop:
                     self._log(self.learner.advance([min(run.eval_clock.next, run.checkpoint_clock.next)
                                                     for run in self.runs]))
                     if self._out_of_time():
+                        self.out_of_time = True
+                        display.message(f"wall-clock budget of {self.max_seconds / 3600:g} h reached at env step "
+                                        f"{self.env_steps:,} of {self.planned_steps:,}: the final evaluation, "
+                                        f"then the run stops (resume with a larger max_hours to go on)")
                         break
                 display.status("final evaluation")
                 return [self.finish(run) for run in self.runs]
@@ -422,7 +430,8 @@ class RunLoop:
     def finish(self, run: Run) -> dict[str, Any]:
         """The final evaluation (and checkpoint), also written to eval_final.json."""
         summary = self.evaluate_and_checkpoint(run)
-        run.write_final({"env_steps": run.member.env_steps, "updates": run.member.updates, **summary})
+        stopped = {"stopped_by": "max_hours", "wall_time": run.wall_time()} if self.out_of_time else {}
+        run.write_final({"env_steps": run.member.env_steps, "updates": run.member.updates, **stopped, **summary})
         return summary
 
     def close(self) -> None:
@@ -439,10 +448,10 @@ class RunLoop:
 
 def train(config: Config | int | None, run_dir: str | Path, resume: bool = False,
           progress: bool | str = True) -> dict[str, Any]:
-    """Train `config` into `run_dir` (or continue it with resume=True, where `config` is None, a new step budget, or
-    a Config whose `steps` is taken); returns the final evaluation. progress: True (a progress bar on a terminal,
+    """Train `config` into `run_dir` (or continue it with resume=True, where `config` is None, a new step budget, a
+    dict of `steps` / `max_hours`, or a Config whose two are taken); returns the final evaluation. progress: True (a progress bar on a terminal,
     one-line summaries otherwise), "lines", or False (quiet)."""
-    loop = (RunLoop.resume(run_dir, requested_steps(config), progress) if resume
+    loop = (RunLoop.resume(run_dir, config, progress) if resume
             else RunLoop.new(config, run_dir, progress))
     try:
         return loop.train()[0]
