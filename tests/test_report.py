@@ -232,6 +232,20 @@ def test_table_cell_shows_mean_and_std_over_seeds_of_the_best_checkpoint(tmp_pat
     assert prn[1].small == ["not converged in 21k steps (0/2 seeds)"]
 
 
+def test_summary_rows_give_cost_score_and_the_papers_number_per_env_and_method(tmp_path):
+    from mamba_rl.report.summary import summary_rows
+
+    rows = {(row["env"], row["preset"]): row for row in summary_rows(load_sweep(write_sweep(tmp_path)))}
+    assert set(rows) == set(BEST_SUB_MEANS)
+    prn = rows[("PRN", "mamba")]
+    totals = np.array([sum(seed) for seed in BEST_SUB_MEANS[("PRN", "mamba")]])
+    assert (prn["method"], prn["seeds"], prn["checkpoint"], prn["episodes"]) == ("MAMBA", [0, 1, 2], "best", [4])
+    assert prn["return_mean"] == pytest.approx(totals.mean()) and prn["return_std"] == pytest.approx(totals.std())
+    assert prn["real_steps"] == pytest.approx(21_000)  # the seeds' last steps 20k, 21k, 22k
+    assert prn["updates"] == 200 and prn["wall_clock_h"] == pytest.approx((3600 + 3660 + 3720) / 3 / 3600)
+    assert prn["paper"] == 242.2 and rows[("Rooms-3", "dreamer-tune")]["method"] == "Dreamer-Tune"
+
+
 def test_a_sweep_evaluated_at_latest_only_reports_latest(tmp_path):
     root = write_sweep(tmp_path)
     index = json.loads((root / "sweep_eval.json").read_text())
@@ -416,6 +430,8 @@ def test_cli_report_without_pictures(tmp_path, capsys):
     root = write_sweep(tmp_path / "sweep")
     assert main(["report", str(root), "--no-pictures", "--out", str(tmp_path / "out" / "r")]) == 0
     assert (tmp_path / "out" / "r.md").is_file() and (tmp_path / "out" / "r.html").is_file()
+    summary = json.loads((tmp_path / "out" / "r_summary.json").read_text())
+    assert {(row["env"], row["preset"]) for row in summary} == set(BEST_SUB_MEANS)
     assert "Not drawn (`--no-pictures`)" in (tmp_path / "out" / "r.md").read_text(encoding="utf-8")
     assert not list((tmp_path / "out" / "r_files").glob("meta_episode_*"))
     assert "r.html" in capsys.readouterr().out

@@ -1,7 +1,9 @@
-"""Assemble the sweep report: PREFIX.md (images in PREFIX_files/) and a self-contained PREFIX.html."""
+"""Assemble the sweep report: PREFIX.md (images in PREFIX_files/), a self-contained PREFIX.html, and its table as
+data, PREFIX_summary.json (`summary.py`)."""
 
 from __future__ import annotations
 
+import json
 import re
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -10,6 +12,7 @@ from pathlib import Path
 from mamba_rl.report import figures
 from mamba_rl.report.document import Block, Bullets, Heading, Image, Paragraph, Table, render_html, render_markdown
 from mamba_rl.report.paper import paper_number, preset_to_method, step_note, transcription_notes
+from mamba_rl.report.summary import summary_rows
 from mamba_rl.report.sweep_data import Sweep, load_sweep
 from mamba_rl.report.tables import (
     checkpoint_table,
@@ -26,6 +29,7 @@ class ReportFiles:
     markdown: Path
     html: Path
     images: Path  # the folder of the Markdown's PNGs
+    summary: Path  # the table as JSON rows
 
 
 def _file_name(text: str) -> str:
@@ -218,16 +222,17 @@ def notes_blocks(sweep: Sweep) -> list[Block]:
 
 def build_report(sweep_dir: str | Path, out_prefix: str | Path | None = None, pictures: bool = True,
                  resamples: int = 2000) -> ReportFiles:
-    """Write PREFIX.md, PREFIX_files/*.png and PREFIX.html (default PREFIX: SWEEP_DIR/report) from
-    SWEEP_DIR/sweep_eval.json; SweepEvalMissing when the sweep has not been evaluated."""
+    """Write PREFIX.md, PREFIX_files/*.png, PREFIX.html and PREFIX_summary.json (default PREFIX:
+    SWEEP_DIR/report) from SWEEP_DIR/sweep_eval.json; SweepEvalMissing when the sweep has not been evaluated."""
     sweep = load_sweep(sweep_dir)
     prefix = Path(out_prefix) if out_prefix is not None else Path(sweep_dir) / "report"
     files = ReportFiles(prefix.with_name(prefix.name + ".md"), prefix.with_name(prefix.name + ".html"),
-                        prefix.with_name(prefix.name + "_files"))
+                        prefix.with_name(prefix.name + "_files"), prefix.with_name(prefix.name + "_summary.json"))
     files.images.mkdir(parents=True, exist_ok=True)
     blocks = (header_blocks(sweep) + results_blocks(sweep, resamples) + curve_blocks(sweep, files.images)
               + sub_episode_blocks(sweep, files.images) + picture_blocks(sweep, files.images, pictures)
               + notes_blocks(sweep))
     files.markdown.write_text(render_markdown(blocks, files.markdown.parent), encoding="utf-8")
     files.html.write_text(render_html(blocks, f"Sweep report: {sweep.root.resolve().name}"), encoding="utf-8")
+    files.summary.write_text(json.dumps(summary_rows(sweep), indent=1) + "\n", encoding="utf-8")
     return files

@@ -32,5 +32,5 @@ def run_command(args: argparse.Namespace) -> int:
     except SweepEvalMissing as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    print(f"written: {files.markdown} (images in {files.images}) and {files.html}")
+    print(f"written: {files.markdown} (images in {files.images}), {files.html} and {files.summary}")
     return 0
