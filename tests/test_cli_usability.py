@@ -225,6 +225,9 @@ def test_envs_show_writes_under_runs_pictures_by_default(tmp_path, monkeypatch, 
     assert main(["envs", "--show", "PRN", "--out", str(tmp_path / "mine")]) == 0
     assert (tmp_path / "mine" / "PRN_meta_episode.png").is_file()
     assert f"written to {tmp_path / 'mine' / 'PRN_meta_episode.png'}" in capsys.readouterr().out
+    assert main(["envs", "--show", "mamba_rl/Rooms3-v0", "--out", str(tmp_path / "ids")]) == 0  # named by alias
+    assert main(["envs", "--show", "rooms-3", "--out", str(tmp_path / "ids")]) == 0
+    assert sorted(p.name for p in (tmp_path / "ids").iterdir()) == ["Rooms-3_meta_episode.png"]
 
 
 # ----------------------------------------------------------------------------- eval's title

@@ -340,12 +340,14 @@ ENVS_NOTE = ("Any registered Gymnasium id whose env implements sample_task(rng) 
 
 def _show_meta_episode(args: argparse.Namespace) -> int:
     """`envs --show ID`: the picture of the scripted policy's meta-episode on one held-out task."""
+    from mamba_rl.envs.registry import alias_of, canonical_id  # JAX: only for --show
     from mamba_rl.viz.trajectories import draw_scripted_meta_episode  # JAX and matplotlib: only for --show
 
     seed = args.seed  # None: the task `eval --show` draws a trained policy on, so the two pictures compare
     if args.output is not None and args.out is not None:
         raise ValueError("give --output FILE or --out DIR, not both")
-    output = args.output or Path(args.out or DEFAULT_PICTURES_DIR) / f"{args.show.replace('/', '_')}_meta_episode.png"
+    name = alias_of(canonical_id(args.show)).replace("/", "_")  # `prn` and `mamba_rl/PRN-v0` draw PRN_...png
+    output = args.output or Path(args.out or DEFAULT_PICTURES_DIR) / f"{name}_meta_episode.png"
     episode = draw_scripted_meta_episode(args.show, seed, output)
     path = episode["path"]
     sub_returns = [round(float(r), 2) for r in episode["sub_episode_returns"]]
