@@ -44,12 +44,14 @@ def trained(monkeypatch):
 def test_resume_accepts_the_original_command_line(tmp_path, trained, capsys):
     run_dir = saved_run(tmp_path / "run")
     assert main(ORIGINAL + ["--logdir", str(run_dir), "--resume"]) == 0
-    assert trained == [(8000, run_dir, True)]  # the saved config; the budget as saved
+    assert trained == [({"steps": 8000}, run_dir, True)]  # the saved config; the budget as saved
     assert main(ORIGINAL + ["--logdir", str(run_dir), "--resume", "--steps", "1e4"]) == 0
-    assert trained[-1][0] == 10_000  # --steps may change
+    assert trained[-1][0] == {"steps": 10_000}  # --steps may change
+    assert main(ORIGINAL + ["--logdir", str(run_dir), "--resume", "--set", "max_hours=2"]) == 0
+    assert trained[-1][0] == {"steps": 8000, "max_hours": 2.0}  # and so may the wall-clock budget
     assert main(["train", "--logdir", str(run_dir), "--resume", "--env", "mamba_rl/PRN-v0"]) == 0  # the same env
     assert main(["train", "--config", str(run_dir / "config.json"), "--logdir", str(run_dir), "--resume"]) == 0
-    assert len(trained) == 4
+    assert len(trained) == 5
     # the final evaluation's task count, and why `eval` prints another number
     assert "on 1 held-out tasks, eval_tasks; `mamba-rl eval` scores 1,000 by default" in capsys.readouterr().out
 
@@ -61,8 +63,8 @@ def test_resume_refuses_a_differing_flag_with_one_line_per_field(tmp_path, train
     assert main(argv) == 2
     err = capsys.readouterr().err
     lines = err.strip().splitlines()
-    assert lines[0].startswith(f"error: --resume: {run_dir} keeps the config it was saved with (only --steps may "
-                               "change)")
+    assert lines[0].startswith(f"error: --resume: {run_dir} keeps the config it was saved with (only --steps and "
+                               "--set max_hours=H may change)")
     assert [line.strip() for line in lines[1:]] == [
         "env_id: saved 'PRN', given 'Rooms-3'", "deter: saved 32, given 64", "env_kwargs.goal_radius: saved 0.3, "
         "given 0.5", "env_kwargs.wind: saved (not set), given 1", "seed: saved 3, given 4"]
@@ -84,7 +86,7 @@ def test_resume_of_seeds_compares_each_run_but_not_its_seed(tmp_path, trained, m
     for seed in (0, 1):
         saved_run(tmp_path / "runs" / f"seed_{seed}", seed=seed)
     argv = [a for a in ORIGINAL if a not in ("--seed", "3")] + ["--seeds", "0,1", "--logdir", str(tmp_path / "runs")]
-    assert main(argv + ["--resume"]) == 0 and seen == [(8000, [0, 1], True)]
+    assert main(argv + ["--resume"]) == 0 and seen == [({"steps": 8000}, [0, 1], True)]
     assert main(argv + ["--resume", "--set", "batch_size=4"]) == 2
     assert "batch_size: saved 8, given 4" in capsys.readouterr().err
 

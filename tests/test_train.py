@@ -234,7 +234,7 @@ def test_resume_continues_steps_replay_and_updates(base_run, tmp_path):
     old = base_run["trainer"]
     old_replay = tree_digest(run_dir / "replay")
     old_metrics = (run_dir / "metrics.jsonl").read_text()
-    trainer = RunLoop.resume(run_dir, steps=300, progress=False)
+    trainer = RunLoop.resume(run_dir, 300, progress=False)
     # Same config, same networks: reuse the base run's compiled functions instead of compiling them again
     # (the state they run on is the one this trainer restored from disk).
     trainer.learner.agent.train_step, trainer.learner.agent.act = old.learner.agent.train_step, old.learner.agent.act
@@ -298,7 +298,7 @@ def test_resume_continues_the_training_task_stream(base_run, tmp_path):
 @pytest.mark.slow
 def test_diverged_update_raises_and_keeps_latest_checkpoint(base_run, tmp_path, monkeypatch):
     run_dir = copy_run(base_run, tmp_path)
-    trainer = RunLoop.resume(run_dir, steps=300, progress=False)
+    trainer = RunLoop.resume(run_dir, 300, progress=False)
     calls = []
 
     def diverging_train_step(state, batch, key):

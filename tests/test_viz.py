@@ -90,7 +90,7 @@ def test_cli_show_writes_the_picture(tmp_path, capsys):
 def test_cli_show_default_output_name(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert main(["envs", "--show", "mamba_rl/PRN-v0", "--seed", "2"]) == 0
-    assert (tmp_path / "runs" / "pictures" / "mamba_rl_PRN-v0_meta_episode.png").exists()  # never the directory itself
+    assert (tmp_path / "runs" / "pictures" / "PRN_meta_episode.png").exists()  # by alias; never the directory itself
 
 
 @pytest.mark.parametrize("env_id", ["NoSuchEnv-v9", "CartPole-v1"])
