@@ -174,6 +174,13 @@ PRESETS: dict[str, dict[str, Any]] = {
     # an update costs about what the reference's 512 starts x 1 transition cost; faster actor and critic.
     "mamba-fast": dict(sampling="full", model_lr=1e-3, wm_reward_indices=0.25, reward_head_input="deter",
                        imag_horizon=10, imag_starts=64, actor_lr=1e-4, critic_lr=3e-4),
+    # Not the paper: `mamba-fast` with an update ~4x cheaper on a CPU (deter 256, encoder / decoder MLPs 2 x 256,
+    # 8 sequences per batch, 64 imagination starts each), for runs on a wall-clock budget. On PRN seed 0 it reached
+    # what `mamba-fast` reaches at the same update count (203.7 against 202.5 at 3,333 updates), seed 3 141.1, and
+    # its curves swing as `mamba-fast`'s do (docs/results.md, "Time to return on PRN").
+    "mamba-lean": dict(sampling="full", model_lr=1e-3, wm_reward_indices=0.25, reward_head_input="deter",
+                       imag_horizon=10, imag_starts=64, actor_lr=1e-4, critic_lr=3e-4,
+                       deter=256, encoder_units=256, encoder_layers=2, batch_size=8),
     # Not the paper: a first run that finishes in minutes on a laptop CPU. `mamba-fast`'s learning settings on
     # small networks and batches, a short prefill, more updates per env step, frequent evaluations and logs, and
     # (PRESET_ENV_DEFAULTS) shorter sub-episodes where the family allows them.
@@ -198,6 +205,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 # the same return in half the env steps: docs/results.md, "mamba-fast on PRN").
 PRESET_ENV_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
     "mamba-fast": {"PRN": dict(train_ratio=0.02)},
+    "mamba-lean": {"PRN": dict(train_ratio=0.02)},
     "mamba-tiny": {"PRN": dict(env_kwargs={"sub_episode_length": 30}),
                    "PRN-Wind": dict(env_kwargs={"sub_episode_length": 30})},
 }
