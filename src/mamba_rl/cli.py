@@ -20,8 +20,8 @@ import threading
 from pathlib import Path
 
 from mamba_rl import sweep, sweep_eval
-from mamba_rl.config import (FIELDS, MAPPING_FIELDS, PRESETS, ConfigError, describe_fields, load_config_file,
-                             make_config, parse_overrides, unknown_field_message, validate)
+from mamba_rl.config import (BUDGET_FIELDS, FIELDS, MAPPING_FIELDS, PRESETS, ConfigError, describe_fields,
+                             load_config_file, make_config, parse_overrides, unknown_field_message, validate)
 from mamba_rl.console import output_console
 from mamba_rl.report import command as report_command
 from mamba_rl.runs.agents import agent_of
@@ -171,7 +171,7 @@ def _resumed_budget(args: argparse.Namespace, overrides: dict, run_dirs: list[Pa
     env_id, preset = args.env or given.pop("env_id", None), args.preset or given.pop("preset", None)
     for name in ("env_id", "preset") + (("seed",) if args.seeds is not None else ()):  # --seeds: each run's own
         given.pop(name, None)
-    budget = {name: given.pop(name) for name in ("steps", "max_hours") if name in given}
+    budget = {name: given.pop(name) for name in BUDGET_FIELDS if name in given}
     if preset is not None and (not isinstance(preset, str) or preset not in PRESETS):
         raise ConfigError(f"unknown preset {preset!r}; choose one of: {', '.join(PRESETS)}")
     for key in given:
@@ -477,8 +477,9 @@ def _add_envs_parser(sub) -> None:
                    help="PNG to write with --show (default DIR/ID_meta_episode.png, '/' replaced by '_')")
     v.add_argument("--out", metavar="DIR", default=None,
                    help=f"directory for --show's PNG (default {DEFAULT_PICTURES_DIR})")
-    v.add_argument("--seed", type=_seed, default=None, help="seed of the held-out task with --show (default: the task `eval --show` draws a "
-                        "trained run on)")
+    v.add_argument("--seed", type=_seed, default=None,
+                   help="seed of the held-out task with --show (default: the task `eval --show` draws a trained "
+                        "run on)")
     v.set_defaults(func=_envs)
 
 

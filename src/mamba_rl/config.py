@@ -315,12 +315,15 @@ def make_config(preset: str = "mamba", env_id: str = "PRN", overrides: dict[str,
     return config
 
 
+BUDGET_FIELDS = ("steps", "max_hours")  # the fields a resume may change of a run's saved config
+
 _POSITIVE = ("steps", "num_envs", "deter", "hidden", "stoch", "classes", "encoder_layers", "encoder_units",
              "cnn_depth", "units", "head_layers", "bins", "batch_size", "chunk_length", "imag_horizon",
              "horizon_bucket", "eval_every", "eval_tasks", "checkpoint_every", "log_every", "scan_unroll",
              "replay_capacity", "model_lr", "actor_lr", "critic_lr", "model_eps", "ac_eps", "model_clip", "ac_clip")
-_NON_NEGATIVE = ("max_hours", "wm_indices", "imag_starts", "conv_chunk", "wm_horizon_steps", "prefill_episodes", "pretrain_updates",
-                 "free_bits", "dyn_scale", "rep_scale", "actor_entropy", "train_ratio", "slow_critic_reg")
+_NON_NEGATIVE = ("max_hours", "wm_indices", "imag_starts", "conv_chunk", "wm_horizon_steps", "prefill_episodes",
+                 "pretrain_updates", "free_bits", "dyn_scale", "rep_scale", "actor_entropy", "train_ratio",
+                 "slow_critic_reg")
 _UNIT_INTERVAL = ("unimix", "discount", "lambda_", "retnorm_decay", "slow_critic_fraction", "wm_reward_indices")
 
 

@@ -57,7 +57,7 @@ from pathlib import Path
 from typing import Any
 
 from mamba_rl.atomic_file import write_atomically
-from mamba_rl.config import PRESETS, Config, ConfigError, make_config, parse_overrides
+from mamba_rl.config import BUDGET_FIELDS, PRESETS, Config, ConfigError, make_config, parse_overrides
 from mamba_rl.console import output_console
 from mamba_rl.runs.agents import agent_of
 
@@ -241,7 +241,7 @@ def config_differences(saved: dict[str, Any], planned: Config) -> list[str]:
     defaults = json.loads(json.dumps(Config().to_dict()))
     saved = {**{k: v for k, v in defaults.items() if k not in saved}, **saved}
     names = sorted(k for k in saved.keys() | wanted.keys()
-                   if k not in ("steps", "max_hours") and saved.get(k) != wanted.get(k))
+                   if k not in BUDGET_FIELDS and saved.get(k) != wanted.get(k))
     if "env_id" in names and canonical_id(str(saved.get("env_id"))) == canonical_id(planned.env_id):
         names.remove("env_id")
     return names

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from mamba_rl.checkpoint import Checkpointer, CheckpointError
-from mamba_rl.config import Config, ConfigError, validate
+from mamba_rl.config import BUDGET_FIELDS, Config, ConfigError, validate
 from mamba_rl.run_setup import read_run_config
 
 RUN_FILES = ("config.json", "metrics.jsonl", "eval_final.json", "replay", "checkpoints", "tb")  # what a run writes
@@ -34,9 +34,6 @@ def check_run_dir(run_dir: str | Path) -> None:
 def seed_run_dirs(logdir: str | Path, seeds: list[int]) -> list[Path]:
     """The run directory of each seed of a `--seeds` run: LOGDIR/seed_N."""
     return [Path(logdir) / f"seed_{seed}" for seed in seeds]
-
-
-BUDGET_FIELDS = ("steps", "max_hours")  # what a resume may change of a run's config
 
 
 def requested_budget(requested: Config | int | dict | None) -> dict[str, Any]:
@@ -110,6 +107,5 @@ def resumed_config(run_dir: Path, budget: dict[str, Any]) -> tuple[Config, Confi
     return saved, config
 
 
-__all__ = ["BUDGET_FIELDS", "RUN_FILES", "check_resumable", "check_run_dir", "requested_budget", "resumed_config",
-           "seed_run_dirs",
+__all__ = ["RUN_FILES", "check_resumable", "check_run_dir", "requested_budget", "resumed_config", "seed_run_dirs",
            "start_over_if_unstarted"]

@@ -218,8 +218,8 @@ class RunLoop:
     @classmethod
     def open(cls, configs: list[Config | int | dict | None], run_dirs: list[str | Path], resume: bool = False,
              progress: bool | str = True) -> RunLoop:
-        """configs: one per run (with resume=True: None, or a new step budget as an int or a Config's steps);
-        several runs are seeds of one config, trained together (they must differ only in `seed`)."""
+        """configs: one per run (with resume=True: None, or a new budget as `resume` takes it); several runs are
+        seeds of one config, trained together (they must differ only in `seed`)."""
         if len(configs) != len(run_dirs) or not configs:
             raise ValueError(f"one config per run directory: got {len(configs)} configs for {len(run_dirs)} dirs")
         runs: list[Run] = []
@@ -446,11 +446,11 @@ class RunLoop:
                 run.release(discard_new_dirs)
 
 
-def train(config: Config | int | None, run_dir: str | Path, resume: bool = False,
+def train(config: Config | int | dict | None, run_dir: str | Path, resume: bool = False,
           progress: bool | str = True) -> dict[str, Any]:
     """Train `config` into `run_dir` (or continue it with resume=True, where `config` is None, a new step budget, a
-    dict of `steps` / `max_hours`, or a Config whose two are taken); returns the final evaluation. progress: True (a progress bar on a terminal,
-    one-line summaries otherwise), "lines", or False (quiet)."""
+    dict of `steps` / `max_hours`, or a Config whose two are taken); returns the final evaluation. progress: True
+    (a progress bar on a terminal, one-line summaries otherwise), "lines", or False (quiet)."""
     loop = (RunLoop.resume(run_dir, config, progress) if resume
             else RunLoop.new(config, run_dir, progress))
     try:
@@ -459,12 +459,12 @@ def train(config: Config | int | None, run_dir: str | Path, resume: bool = False
         loop.close()
 
 
-def train_seeds(config: Config | int | None, seeds: list[int], logdir: str | Path, resume: bool = False,
+def train_seeds(config: Config | int | dict | None, seeds: list[int], logdir: str | Path, resume: bool = False,
                 progress: bool | str = True) -> list[dict[str, Any]]:
     """Train `config` once per seed into LOGDIR/seed_N (or continue them with resume=True, where `config` is None
-    or a new step budget); returns the final evaluation of each seed. Seeds of an agent that can train them
-    together (MAMBA / Dreamer) run in one process in lockstep; a baseline's, whose iterations are batched over
-    tasks already, one after another."""
+    or a new budget, as `train` takes it); returns the final evaluation of each seed. Seeds of an agent that can
+    train them together (MAMBA / Dreamer) run in one process in lockstep; a baseline's, whose iterations are batched
+    over tasks already, one after another."""
     run_dirs = seed_run_dirs(logdir, seeds)
     configs = [config] * len(seeds) if resume else [dataclasses.replace(config, seed=seed) for seed in seeds]
     agent = agent_of(read_run_config(run_dirs[0]).agent if resume else config.agent)
