@@ -61,7 +61,7 @@ def _run_record(env: str, preset: str, seed: int, best: list[float]) -> dict:
         "curve": {"env_steps": steps, "wall_time_s": [0.0, 900.0, 1800.0, 3600.0 + 60 * seed],
                   "updates": [0, 50, 100, 200], "return_mean": [0.0, 0.5 * total, total, total - 5.0],
                   "return_std": [0.0, 1.0, 1.0, 1.0], "sub_means": [[0.0] * len(best)] * 4},
-        "steps_to_convergence": CONVERGED_AT[(env, preset)][seed],
+        "steps_to_convergence": CONVERGED_AT.get((env, preset), [None] * 8)[seed],
         "convergence": "first evaluation within 5% of the run's final return",
         "final_env_steps": steps[-1], "config_steps": 20_000,
     }
@@ -189,7 +189,8 @@ def test_paper_numbers_hold_table_one():
     for env in data["table1_envs"]:
         for method in data["table1_methods"]:
             assert paper_number(env, data["methods"][method]["preset"]) is not None, (env, method)
-    assert paper_number("PRN", "mamba-fast") is None
+    assert paper_number("PRN", "mamba-fast") == prn  # a preset built on MAMBA is compared with it
+    assert paper_number("PRN", "mamba-no-such") is None
 
 
 def test_paper_appendix_numbers_and_method_names():
@@ -368,7 +369,7 @@ def test_report_writes_markdown_with_image_files(report):
                      "PRN/mamba/seed_7", "no best checkpoint", "first evaluation within 5%", "twice",
                      "What the world model believes", "mamba seed 1 (best checkpoint)",
                      "Rooms-3, dreamer-tune: no belief picture", "Rooms-3, mamba seed 1 (best checkpoint): return",
-                     "PRN, mamba: no trained-policy picture"):
+                     "PRN, mamba: no trained-policy picture", "PRN/mamba/seed_1 holds no checkpoints"):
         assert expected in text, expected
     assert "not available yet" not in text and "Not in this report" not in text
 
@@ -456,3 +457,80 @@ def test_a_group_that_evaluate_sweep_skipped_is_not_averaged(tmp_path):
     assert sweep.group("PRN", "mamba") is not None
     markdown = build_report(root, resamples=100, pictures=False).markdown.read_text(encoding="utf-8")
     assert "runs scored on different task sets" in markdown
+
+
+def _split_sweeps(tmp_path: Path) -> tuple[Path, Path]:
+    """The fixture's sweep as two, evaluated apart: PRN in one, Rooms-3 and PRN dreamer-tune's seed 1 in the
+    other (one (env, preset) whose seeds come from both)."""
+    first = {key: value for key, value in BEST_SUB_MEANS.items() if key[0] == "PRN"}
+    second = {key: value for key, value in BEST_SUB_MEANS.items() if key[0] == "Rooms-3"}
+    first[("PRN", "dreamer-tune")] = BEST_SUB_MEANS[("PRN", "dreamer-tune")][:1]
+    root_a, root_b = write_sweep(tmp_path / "a", first), write_sweep(tmp_path / "b", second)
+    # seed 1 of PRN / dreamer-tune, evaluated in sweep b
+    record = _run_record("PRN", "dreamer-tune", 1, BEST_SUB_MEANS[("PRN", "dreamer-tune")][1])
+    (root_b / record["run_dir"]).mkdir(parents=True)
+    (root_b / record["run_dir"] / "eval_sweep.json").write_text(json.dumps(record))
+    index = json.loads((root_b / "sweep_eval.json").read_text())
+    index["runs"].append(record)
+    index["groups"].append({"env": "PRN", "env_id": ENV_IDS["PRN"], "preset": "dreamer-tune", "seeds": [1]})
+    index["created"] = "2024-05-02T12:00:00+00:00"
+    (root_b / "sweep_eval.json").write_text(json.dumps(index))
+    return root_a, root_b
+
+
+def test_sweeps_evaluated_apart_give_the_table_of_the_whole(tmp_path):
+    from mamba_rl.report.summary import summary_rows
+    from mamba_rl.report.sweep_data import load_sweeps
+
+    root_a, root_b = _split_sweeps(tmp_path)
+    pooled = load_sweeps([root_a, root_b])
+    whole = load_sweep(write_sweep(tmp_path / "whole"))
+    assert pooled.envs == whole.envs and pooled.presets == whole.presets
+    def cells(sweep):
+        return [[getattr(cell, "text", cell) for cell in row] for row in paper_format_table(sweep).rows]
+
+    assert cells(pooled) == cells(whole)
+    assert summary_rows(pooled) == summary_rows(whole)  # PRN dreamer-tune: seed 0 from a, seed 1 from b
+    runs = pooled.group("PRN", "dreamer-tune").runs
+    assert [(run.seed, run.run_dir) for run in runs] == [(0, root_a / "PRN/dreamer-tune/seed_0"),
+                                                          (1, root_b / "PRN/dreamer-tune/seed_1")]
+    assert pooled.index["created"] == "2024-05-01T12:00:00+00:00 / 2024-05-02T12:00:00+00:00"
+    assert pooled.index["episodes"] == EPISODES  # the sweeps agree
+    assert [entry["run_dir"] for entry in pooled.skipped] == [str(root_a / "PRN/mamba/seed_7"),
+                                                             str(root_b / "PRN/mamba/seed_7")]
+    assert pooled.name == "a + b"
+
+
+def test_cli_report_over_two_sweeps(tmp_path, capsys):
+    root_a, root_b = _split_sweeps(tmp_path)
+    assert main(["report", str(root_a), str(root_b), "--no-pictures"]) == 2  # no --out: it belongs to neither
+    assert "--out" in capsys.readouterr().err and not (root_a / "report.md").exists()
+    out = tmp_path / "table" / "paper"
+    assert main(["report", str(root_a), str(root_b), "--no-pictures", "--out", str(out)]) == 0
+    markdown = out.with_suffix(".md").read_text(encoding="utf-8")
+    assert "# Sweep report: a + b" in markdown and str(root_b.resolve()) in markdown
+    summary = json.loads((tmp_path / "table" / "paper_summary.json").read_text())
+    assert {(row["env"], row["preset"]) for row in summary} == set(BEST_SUB_MEANS)
+
+
+def test_two_sweeps_with_the_same_run_are_refused(tmp_path, capsys):
+    root_a, _ = _split_sweeps(tmp_path)
+    root_c = write_sweep(tmp_path / "c", {("PRN", "mamba"): BEST_SUB_MEANS[("PRN", "mamba")][:1]})
+    assert main(["report", str(root_a), str(root_c), "--no-pictures", "--out", str(tmp_path / "r")]) == 2
+    error = capsys.readouterr().err
+    assert "PRN / mamba seed 0 is in both" in error and error.count("\n") == 1
+    assert not (tmp_path / "r.md").exists()
+
+
+def test_a_preset_built_on_mamba_is_compared_with_the_papers_mamba(tmp_path):
+    from mamba_rl.report.summary import summary_rows
+
+    sweep = load_sweep(write_sweep(tmp_path, {("PRN", "mamba-lean"): BEST_SUB_MEANS[("PRN", "mamba")],
+                                              ("PRN", "rl2"): BEST_SUB_MEANS[("PRN", "dreamer-tune")]}))
+    table = paper_format_table(sweep)
+    assert table.header == ["env", "rl2 (ours)", "paper: RL2", "mamba-lean (ours)", "paper: MAMBA"]
+    assert [getattr(cell, "text", cell) for cell in table.rows[0]][3:] == ["228.0 ± 2.2", "242.2 ± 7.9"]
+    rows = {row["preset"]: row for row in summary_rows(sweep)}
+    assert (rows["mamba-lean"]["method"], rows["mamba-lean"]["paper"]) == ("MAMBA", 242.2)
+    assert (rows["rl2"]["method"], rows["rl2"]["paper"]) == ("RL2", 239.4)
+    assert paper_number("PRN", "mamba-tiny").method == "MAMBA" and paper_number("PRN", "no-such-preset") is None

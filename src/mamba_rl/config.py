@@ -205,7 +205,9 @@ PRESETS: dict[str, dict[str, Any]] = {
 # the same return in half the env steps: docs/results.md, "mamba-fast on PRN").
 PRESET_ENV_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
     "mamba-fast": {"PRN": dict(train_ratio=0.02)},
-    "mamba-lean": {"PRN": dict(train_ratio=0.02)},
+    # PRN-Wind is PRN with a drift: the reference's ratio there (0.2, 20x PRN's) costs ~6 h per 500k steps with the
+    # lean update, so the lean preset keeps PRN's ratio (docs/results.md, "The paper's table beyond PRN").
+    "mamba-lean": {"PRN": dict(train_ratio=0.02), "PRN-Wind": dict(train_ratio=0.02)},
     "mamba-tiny": {"PRN": dict(env_kwargs={"sub_episode_length": 30}),
                    "PRN-Wind": dict(env_kwargs={"sub_episode_length": 30})},
 }

@@ -13,7 +13,7 @@ from mamba_rl.report import figures
 from mamba_rl.report.document import Block, Bullets, Heading, Image, Paragraph, Table, render_html, render_markdown
 from mamba_rl.report.paper import paper_number, preset_to_method, step_note, transcription_notes
 from mamba_rl.report.summary import summary_rows
-from mamba_rl.report.sweep_data import Sweep, load_sweep
+from mamba_rl.report.sweep_data import Sweep, load_sweeps
 from mamba_rl.report.tables import (
     checkpoint_table,
     iqm_table,
@@ -50,9 +50,10 @@ def header_blocks(sweep: Sweep) -> list[Block]:
             hash_items.append(f"{env}: no task-set hash recorded")
     runs = sum(len(group.runs) for group in sweep.groups)
     return [
-        Heading(f"Sweep report: {sweep.root.resolve().name}", 1),
+        Heading(f"Sweep report: {sweep.name}", 1),
         Bullets([
-            f"Sweep directory: `{sweep.root.resolve()}`",
+            f"Sweep director{'ies' if len(sweep.roots) > 1 else 'y'}: "
+            + ", ".join(f"`{root.resolve()}`" for root in sweep.roots or [sweep.root]),
             f"Report written: {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}; sweep evaluated: "
             f"{index.get('created', 'unknown')}",
             f"Held-out evaluation: {index.get('episodes', '?')} episodes (one meta-episode per task) per run and "
@@ -220,12 +221,16 @@ def notes_blocks(sweep: Sweep) -> list[Block]:
     return blocks
 
 
-def build_report(sweep_dir: str | Path, out_prefix: str | Path | None = None, pictures: bool = True,
-                 resamples: int = 2000) -> ReportFiles:
+def build_report(sweep_dir: str | Path | list[str | Path], out_prefix: str | Path | None = None,
+                 pictures: bool = True, resamples: int = 2000) -> ReportFiles:
     """Write PREFIX.md, PREFIX_files/*.png, PREFIX.html and PREFIX_summary.json (default PREFIX:
-    SWEEP_DIR/report) from SWEEP_DIR/sweep_eval.json; SweepEvalMissing when the sweep has not been evaluated."""
-    sweep = load_sweep(sweep_dir)
-    prefix = Path(out_prefix) if out_prefix is not None else Path(sweep_dir) / "report"
+    SWEEP_DIR/report) from SWEEP_DIR/sweep_eval.json; SweepEvalMissing when the sweep has not been evaluated.
+    A list of sweep directories gives one report over all their runs (`load_sweeps`; PREFIX then required)."""
+    dirs = [Path(d) for d in sweep_dir] if isinstance(sweep_dir, (list, tuple)) else [Path(sweep_dir)]
+    if out_prefix is None and len(dirs) > 1:
+        raise ValueError("a report over several sweeps needs an output prefix (--out PATH_PREFIX)")
+    sweep = load_sweeps(dirs)
+    prefix = Path(out_prefix) if out_prefix is not None else dirs[0] / "report"
     files = ReportFiles(prefix.with_name(prefix.name + ".md"), prefix.with_name(prefix.name + ".html"),
                         prefix.with_name(prefix.name + "_files"), prefix.with_name(prefix.name + "_summary.json"))
     files.images.mkdir(parents=True, exist_ok=True)
@@ -233,6 +238,6 @@ def build_report(sweep_dir: str | Path, out_prefix: str | Path | None = None, pi
               + sub_episode_blocks(sweep, files.images) + picture_blocks(sweep, files.images, pictures)
               + notes_blocks(sweep))
     files.markdown.write_text(render_markdown(blocks, files.markdown.parent), encoding="utf-8")
-    files.html.write_text(render_html(blocks, f"Sweep report: {sweep.root.resolve().name}"), encoding="utf-8")
+    files.html.write_text(render_html(blocks, f"Sweep report: {sweep.name}"), encoding="utf-8")
     files.summary.write_text(json.dumps(summary_rows(sweep), indent=1) + "\n", encoding="utf-8")
     return files

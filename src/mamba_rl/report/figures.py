@@ -177,7 +177,7 @@ def best_run_dir(sweep: Sweep, group: Group, checkpoint: str) -> tuple[Path, int
     if not scored:
         return None
     run = max(scored, key=lambda pair: pair[0])[1]
-    return sweep.root / run.record["run_dir"], run.seed
+    return run.run_dir, run.seed
 
 
 def _reason(error: Exception) -> str:
@@ -200,6 +200,8 @@ def trained_pictures(sweep: Sweep, group: Group, checkpoint: str, picture_path: 
     if best is None:
         return both(f"no run with a {checkpoint} checkpoint result")
     run_dir, seed = best
+    if not (run_dir / "checkpoints").is_dir():
+        return both(f"{run_dir} holds no checkpoints: the sweep was kept without them")
     label = f"{group.env}, {group.preset} seed {seed} ({checkpoint} checkpoint)"
     try:
         from mamba_rl.load import load_policy  # JAX: only when pictures are drawn

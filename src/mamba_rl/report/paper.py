@@ -57,6 +57,14 @@ def preset_to_method() -> dict[str, str]:
     return {spec["preset"]: method for method, spec in raw_paper_numbers()["methods"].items()}
 
 
+def compared_method() -> dict[str, str]:
+    """Preset -> the paper's method its results are compared with: `preset_to_method`, and the presets built on a
+    paper method for smaller budgets (its ``variants`` in paper_numbers.json, e.g. mamba-lean -> MAMBA)."""
+    variants = {variant: method for method, spec in raw_paper_numbers()["methods"].items()
+                for variant in spec.get("variants", [])}
+    return {**variants, **preset_to_method()}
+
+
 def paper_env_name(env: str, env_id: str | None = None) -> str | None:
     """The paper-numbers env name for a sweep's env name ('PRN') or Gymnasium id ('mamba_rl/PRN-v0'); None when
     the paper has no row for it."""
@@ -70,10 +78,11 @@ def paper_env_name(env: str, env_id: str | None = None) -> str | None:
 
 
 def paper_number(env: str, preset: str, env_id: str | None = None) -> PaperNumber | None:
-    """The paper's result for this project's ``preset`` on ``env``; None when the paper reports none."""
-    name = paper_env_name(env, env_id)
+    """The paper's result on ``env`` for the method of this project's ``preset`` (`compared_method`: a variant
+    such as mamba-lean gets MAMBA's); None when the paper reports none."""
+    name, method = paper_env_name(env, env_id), compared_method().get(preset)
     for number in paper_numbers():
-        if number.env == name and number.preset == preset:
+        if number.env == name and number.method == method:
             return number
     return None
 

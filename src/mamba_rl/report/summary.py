@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from mamba_rl.report.paper import paper_number, preset_to_method
+from mamba_rl.report.paper import compared_method, paper_number
 from mamba_rl.report.sweep_data import Group, Sweep
 
 
@@ -29,7 +29,7 @@ def group_row(sweep: Sweep, group: Group, checkpoint: str) -> dict[str, Any]:
     hours = [None if _last(run.curve.get("wall_time_s")) is None else _last(run.curve["wall_time_s"]) / 3600
              for run in group.runs]
     return {
-        "env": group.env, "method": preset_to_method().get(group.preset, group.preset), "preset": group.preset,
+        "env": group.env, "method": compared_method().get(group.preset, group.preset), "preset": group.preset,
         "seeds": group.seeds, "checkpoint": checkpoint,
         "real_steps": _mean([run.final_env_steps for run in group.runs]),
         "updates": _mean([_last(run.curve.get("updates")) for run in group.runs]),

@@ -1,5 +1,6 @@
 """Reading what `mamba-rl evaluate-sweep DIR` wrote: DIR/sweep_eval.json (the index, with per-run records and
-per-(env, preset) groups) and, where the index lacks a field, the run's own RUN/eval_sweep.json."""
+per-(env, preset) groups) and, where the index lacks a field, the run's own RUN/eval_sweep.json; several evaluated
+sweeps pooled into one (`load_sweeps`: one report over sweeps run apart, e.g. one environment per machine or day)."""
 
 from __future__ import annotations
 
@@ -21,11 +22,20 @@ class SweepEvalMissing(FileNotFoundError):
     """The sweep has not been evaluated yet."""
 
 
+class SweepsOverlap(ValueError):
+    """Two of the sweeps pooled into one report hold the same seed of one (env, preset)."""
+
+
 @dataclass
 class Run:
     """One (env, preset, seed) run's evaluation record."""
 
     record: dict[str, Any]
+    root: Path = Path(".")  # the sweep directory that the record's run_dir is relative to
+
+    @property
+    def run_dir(self) -> Path:
+        return self.root / self.record["run_dir"]
 
     @property
     def env(self) -> str:
@@ -97,6 +107,12 @@ class Sweep:
     root: Path
     index: dict[str, Any]
     groups: list[Group]
+    roots: list[Path] = field(default_factory=list)  # every sweep directory pooled here (`load_sweeps`)
+
+    @property
+    def name(self) -> str:
+        """The sweep directory's name; the names joined by ' + ' for pooled sweeps."""
+        return " + ".join(root.resolve().name for root in self.roots or [self.root])
 
     @property
     def envs(self) -> list[str]:
@@ -209,11 +225,45 @@ def load_sweep(root: str | Path) -> Sweep:
     by_key: dict[tuple[str, str], list[Run]] = {}
     env_ids: dict[str, str] = {}
     for record in index.get("runs", []):
-        run = Run(_full_record(root, record))
+        run = Run(_full_record(root, record), root)
         by_key.setdefault((run.env, run.preset), []).append(run)
         env_ids.setdefault(run.env, record.get("env_id", run.env))
     records = {(g["env"], g["preset"]): g for g in index.get("groups", [])}
     # a group that evaluate-sweep did not average (its runs saw different task sets) is listed under "skipped" only
     groups = [Group(env, env_ids[env], preset, sorted(runs, key=lambda r: r.seed), records[(env, preset)])
               for (env, preset), runs in by_key.items() if (env, preset) in records]
-    return Sweep(root, index, groups)
+    return Sweep(root, index, groups, [root])
+
+
+def _pooled(values: list[Any]) -> Any:
+    """One value where the sweeps agree, else their distinct values joined by ' / '."""
+    distinct = list(dict.fromkeys(values))
+    return distinct[0] if len(distinct) == 1 else " / ".join(str(value) for value in distinct)
+
+
+def load_sweeps(roots: list[str | Path]) -> Sweep:
+    """Several evaluated sweeps as one: their runs pooled by (env, preset) (seeds of one pair may come from
+    different sweeps); SweepsOverlap where two sweeps hold the same seed of one (env, preset). The index's fields
+    are kept where the sweeps agree and listed side by side where they differ (e.g. the evaluation dates)."""
+    sweeps = [load_sweep(root) for root in roots]
+    if len(sweeps) == 1:
+        return sweeps[0]
+    runs: dict[tuple[str, str], list[Run]] = {}
+    env_ids: dict[str, str] = {}
+    for sweep in sweeps:
+        for group in sweep.groups:
+            pooled = runs.setdefault((group.env, group.preset), [])
+            for run in group.runs:
+                twin = next((other for other in pooled if other.seed == run.seed), None)
+                if twin is not None:
+                    raise SweepsOverlap(f"{group.env} / {group.preset} seed {run.seed} is in both {twin.root} and "
+                                        f"{run.root}: report each sweep on its own, or leave one of them out")
+                pooled.append(run)
+            env_ids.setdefault(group.env, group.env_id)
+    index = {key: _pooled([sweep.index.get(key, "unknown") for sweep in sweeps])
+             for key in ("created", "episodes", "held_out_seed", "convergence")}
+    index["skipped"] = [{**entry, "run_dir": str(sweep.root / str(entry.get("run_dir", "?")))}
+                        for sweep in sweeps for entry in sweep.skipped]
+    groups = [Group(env, env_ids[env], preset, sorted(members, key=lambda r: r.seed))
+              for (env, preset), members in runs.items()]
+    return Sweep(sweeps[0].root, index, groups, [sweep.root for sweep in sweeps])

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from mamba_rl.report.document import Cell, Table
-from mamba_rl.report.paper import paper_number, preset_to_method
+from mamba_rl.report.paper import compared_method, paper_number
 from mamba_rl.report.stats import iqm_with_ci
 from mamba_rl.report.sweep_data import Group, Sweep
 
@@ -61,8 +61,8 @@ def paper_cell(env: str, env_id: str, preset: str) -> Cell:
 
 
 def _paper_columns(sweep: Sweep) -> list[str]:
-    """The sweep's presets that map to one of the paper's methods (those get a paper column)."""
-    mapped = preset_to_method()
+    """The sweep's presets compared with one of the paper's methods (those get a paper column)."""
+    mapped = compared_method()
     return [preset for preset in sweep.presets if preset in mapped]
 
 
@@ -71,7 +71,7 @@ def paper_format_table(sweep: Sweep, checkpoint: str | None = None) -> Table:
     checkpoint defaults to the sweep's main one (`best`, as the paper)."""
     checkpoint = checkpoint or sweep.main_checkpoint
     with_paper = set(_paper_columns(sweep))
-    mapped = preset_to_method()
+    mapped = compared_method()
     header = ["env"]
     for preset in sweep.presets:
         header.append(f"{preset} (ours)")

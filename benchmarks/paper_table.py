@@ -1,0 +1,105 @@
+"""The paper's table beyond PRN on two cores, one environment at a time, through the project's own commands.
+
+    python benchmarks/paper_table.py run PRN-Wind --out runs/paper_table_prnwind   # sweep, evaluate, report, archive
+    python benchmarks/paper_table.py archive runs/paper_table_prnwind              # an evaluated sweep, kept small
+    python benchmarks/paper_table.py table                                         # the report over every archive
+
+`run` trains the environment's plan below with `mamba-rl sweep` (run it again to continue: finished runs are
+skipped, stopped ones resumed), scores every run's best and latest checkpoints on 1000 held-out tasks with
+`mamba-rl evaluate-sweep`, writes the sweep's own report (with the trained-policy pictures, which need the
+checkpoints) and archives it. `archive` copies what the report reads, without checkpoints or replay, to
+benchmarks/results/paper_table/sweeps/<sweep name>/ (`--results` elsewhere): sweep_eval.json, the sweep's plan and report, and per run
+config.json, metrics.jsonl, eval_final.json and eval_sweep.json. `table` writes the report over all archived
+sweeps (`mamba-rl report DIR DIR ... --out`) to benchmarks/results/paper_table/report.{md,html} with
+summary.json (the report's summary rows); its trained-policy pictures are in each sweep's own report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results" / "paper_table"
+RUN_FILES = ("config.json", "metrics.jsonl", "eval_final.json", "eval_sweep.json")
+SWEEP_FILES = ("sweep_plan.json", "sweep_status.json", "sweep_eval.json", "report.md", "report.html",
+               "report_summary.json")
+
+# Per environment: the `mamba-rl sweep` arguments after --env. MAMBA runs the compute-lean preset, RL2 gets at
+# most MAMBA's wall-clock (each run stops at its step budget or at max_hours, whichever comes first). Each budget
+# is what fits one 3-hour working session on 2 cores with both methods and 2 seeds; docs/results.md ("The paper's
+# table beyond PRN") gives what each reached.
+PLANS: dict[str, list[str]] = {
+    # PRN's lean budget (500k real steps, ~36 min a seed on PRN); RL2 reached 211.7 on PRN at 7.7M steps
+    "PRN-Wind": ["--preset", "mamba-lean", "rl2", "--seeds", "0,1", "--steps", "mamba-lean=5e5",
+                 "--steps", "rl2=1.2e7", "--set", "max_hours=0.75"],
+}
+
+
+def mamba_rl(*args: str) -> None:
+    command = [str(Path(sys.executable).with_name("mamba-rl")), *args]
+    print("$", " ".join(command), flush=True)
+    subprocess.run(command, check=True)
+
+
+def archive(sweep_dir: Path, results: Path = RESULTS) -> Path:
+    """Copy an evaluated sweep's small files to RESULTS/sweeps/<name>; returns the archive directory."""
+    if not (sweep_dir / "sweep_eval.json").is_file():
+        raise SystemExit(f"error: {sweep_dir} has no sweep_eval.json: run `mamba-rl evaluate-sweep {sweep_dir}`")
+    target = results / "sweeps" / sweep_dir.resolve().name
+    if target.exists():
+        shutil.rmtree(target)
+    target.mkdir(parents=True)
+    for name in SWEEP_FILES:
+        if (sweep_dir / name).is_file():
+            shutil.copy2(sweep_dir / name, target / name)
+    if (sweep_dir / "report_files").is_dir():
+        shutil.copytree(sweep_dir / "report_files", target / "report_files")
+    for config in sorted(sweep_dir.glob("*/*/seed_*/config.json")):
+        run = config.parent
+        (target / run.relative_to(sweep_dir)).mkdir(parents=True)
+        for name in RUN_FILES:
+            if (run / name).is_file():
+                shutil.copy2(run / name, target / run.relative_to(sweep_dir) / name)
+    print(f"archived {sweep_dir} -> {target}")
+    return target
+
+
+def table(results: Path = RESULTS) -> None:
+    """The report over every archived sweep, and summary.json beside it."""
+    sweeps = sorted(path.parent for path in (results / "sweeps").glob("*/sweep_eval.json"))
+    if not sweeps:
+        raise SystemExit(f"error: no archived sweep under {results / 'sweeps'}: `run` or `archive` one first")
+    mamba_rl("report", *map(str, sweeps), "--out", str(results / "report"), "--no-pictures")
+    shutil.copy2(results / "report_summary.json", results / "summary.json")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    run_parser = sub.add_parser("run", help="sweep, evaluate-sweep, report and archive one environment's plan")
+    run_parser.add_argument("env", choices=sorted(PLANS))
+    run_parser.add_argument("--out", type=Path, required=True, help="the sweep's directory")
+    run_parser.add_argument("--episodes", default="1000", help="held-out tasks per checkpoint (1000)")
+    sub.add_parser("archive", help="archive an evaluated sweep").add_argument("sweep_dir", type=Path)
+    sub.add_parser("table", help="the report over every archived sweep")
+    parser.add_argument("--results", type=Path, default=RESULTS,
+                        help="where the archives and the table go (benchmarks/results/paper_table)")
+    args = parser.parse_args()
+    if args.command == "run":
+        mamba_rl("sweep", "--env", args.env, *PLANS[args.env], "--out", str(args.out), "--no-progress",
+                 "--no-estimate")
+        mamba_rl("evaluate-sweep", str(args.out), "--episodes", args.episodes, "--no-progress")
+        mamba_rl("report", str(args.out))
+        archive(args.out, args.results)
+        table(args.results)
+    elif args.command == "archive":
+        archive(args.sweep_dir, args.results)
+    else:
+        table(args.results)
+
+
+if __name__ == "__main__":
+    main()
