@@ -110,3 +110,19 @@ def test_a_traced_meta_episode_and_its_picture(policy, tmp_path):
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ValueError, match="snapshot steps"):
         trace_belief(policy, 2, 12, 2, snapshot_steps=[25])
+
+
+def test_the_belief_is_traced_on_the_meta_episode_pictures_task():
+    from mamba_rl.envs.families.rooms.env import Rooms
+    from mamba_rl.envs.registry import make_vector
+    from mamba_rl.viz.rooms_belief import held_out_task_key
+    from mamba_rl.viz.trajectories import PICTURE_TASK_SEED
+
+    vector = make_vector("Rooms-3", 1, seed=0)
+    try:
+        first, second = vector.sample_tasks(2, PICTURE_TASK_SEED)
+    finally:
+        vector.close()
+    traced = Rooms(3, 100, 2).sample_task(held_out_task_key(PICTURE_TASK_SEED))
+    np.testing.assert_array_equal(np.asarray(traced), np.asarray(first))
+    assert not np.array_equal(np.asarray(first), np.asarray(second))  # a different task would be caught

@@ -144,10 +144,10 @@ def picture_blocks(sweep: Sweep, images: Path, pictures: bool) -> list[Block]:
     if not pictures:
         return blocks + [Paragraph("Not drawn (`--no-pictures`).")]
     checkpoint = sweep.main_checkpoint
-    blocks.append(Paragraph("For each env, the scripted reference policy on one held-out task (task seed 0, as "
-                            "`mamba-rl envs --show ID` draws it), then the best seed of each method "
-                            f"(`{checkpoint}` checkpoint) on the first task of the held-out set (as `mamba-rl eval "
-                            "RUN --show` draws it); sub-episode 1 in red, 2 in green, 3 in blue."))
+    blocks.append(Paragraph("For each env, on one task (the first of the held-out set): the scripted reference "
+                            "policy (as `mamba-rl envs --show ID` draws it), then the best seed of each method "
+                            f"(`{checkpoint}` checkpoint, as `mamba-rl eval RUN --show` draws it); sub-episode 1 in "
+                            "red, 2 in green, 3 in blue."))
     from mamba_rl.viz.rooms_belief import rooms_env  # JAX: only when pictures are drawn
 
     beliefs: list[Block] = []
@@ -178,8 +178,8 @@ def belief_blocks(checkpoint: str, beliefs: list[Block]) -> list[Block]:
         return []
     return [
         Heading("What the world model believes (Rooms)"),
-        Paragraph(f"As the paper's Figure 2, for the best seed of each method (`{checkpoint}` checkpoint) on one "
-                  "held-out task (task seed 0): at the marked steps of one meta-episode, the reward the world model "
+        Paragraph(f"As the paper's Figure 2, for the best seed of each method (`{checkpoint}` checkpoint) on the "
+                  "meta-episode pictures' task: at the marked steps of one meta-episode, the reward the world model "
                   "predicts on arriving at each cell, read through the prior along the shortest path from the "
                   "agent's cell (green: a goal expected, red: the step penalty; gold squares: the true goals; blue: "
                   "the path so far in this sub-episode). Below: the prediction at the agent's own cell against the "

@@ -189,10 +189,10 @@ Drawn = tuple[Path | None, str]  # (the picture, its caption) or (None, why ther
 
 
 def trained_pictures(sweep: Sweep, group: Group, checkpoint: str, picture_path: Path,
-                     belief_path: Path | None = None, task_seed: int = 0) -> tuple[Drawn, Drawn | None]:
+                     belief_path: Path | None = None) -> tuple[Drawn, Drawn | None]:
     """The group's best seed at ``checkpoint``, loaded once: one meta-episode on the first held-out task, drawn as
     `mamba-rl eval --show` draws it, and, given ``belief_path`` (a Rooms env), its belief picture
-    (`viz.rooms_belief`, on held-out task ``task_seed``); the second entry is None without ``belief_path``."""
+    (`viz.rooms_belief`, on the same task); the second entry is None without ``belief_path``."""
     def both(why: str) -> tuple[Drawn, Drawn | None]:
         return (None, why), (None if belief_path is None else (None, why))
 
@@ -210,7 +210,7 @@ def trained_pictures(sweep: Sweep, group: Group, checkpoint: str, picture_path: 
     except Exception as error:  # a run without a loadable policy
         return both(_reason(error))
     return (_meta_episode_picture(policy, picture_path, label),
-            None if belief_path is None else _belief_picture(policy, belief_path, label, task_seed))
+            None if belief_path is None else _belief_picture(policy, belief_path, label))
 
 
 def _meta_episode_picture(policy, path: Path, label: str) -> Drawn:
@@ -224,12 +224,12 @@ def _meta_episode_picture(policy, path: Path, label: str) -> Drawn:
     return drawn["picture"], f"{label}: return {drawn['return']:.1f} (sub-episodes {subs})"
 
 
-def _belief_picture(policy, path: Path, label: str, task_seed: int) -> Drawn:
+def _belief_picture(policy, path: Path, label: str) -> Drawn:
     try:
         from mamba_rl.viz.rooms_belief import draw_policy_belief  # JAX: only when pictures are drawn
 
-        title = f"{label}, task seed {task_seed}"
-        return draw_policy_belief(policy, path, task_seed, title), title
+        title = f"{label}, the first held-out task"
+        return draw_policy_belief(policy, path, title=title), title
     except Exception as error:  # a policy without a world model (a model-free baseline)
         return None, _reason(error)
 

@@ -26,9 +26,11 @@ import numpy as np
 
 from mamba_rl.dreamer.dists import twohot_bins, twohot_mean
 from mamba_rl.dreamer.rssm import LatentState, features
+from mamba_rl.envs.core import jax_keys_from_rng
 from mamba_rl.envs.meta import MetaEpisodeFn
 from mamba_rl.envs.families.rooms.env import MOVES, ROOM_SIZE, Rooms, goal_cells, is_floor, map_width
 from mamba_rl.envs.registry import make_functional
+from mamba_rl.viz.trajectories import PICTURE_TASK_SEED
 
 STAY = 0
 
@@ -118,10 +120,18 @@ def _query_rewards(policy, paths: list[list[int]], key: jax.Array, *, length: in
                                                 policy.carry.stoch[0], jnp.asarray(actions), lengths, key, samples))
 
 
-def trace_belief(policy, num_rooms: int, sub_episode_length: int, num_sub_episodes: int, task_seed: int = 0,
-                 snapshot_steps: list[int] | None = None, samples: int = 8, seed: int = 0) -> BeliefTrace:
-    """Run `policy` (an `evaluate.Policy` trained on Rooms-N) for one meta-episode on the task drawn from
-    `task_seed` and read the world model's reward map at `snapshot_steps` (default: `default_snapshot_steps`)."""
+def held_out_task_key(task_seed: int) -> jax.Array:
+    """The key of the first task of the held-out set drawn from ``task_seed`` (as the vector env's
+    ``sample_tasks(1, task_seed)`` draws it): the task the meta-episode pictures show for that seed."""
+    return jax_keys_from_rng(np.random.default_rng(task_seed), 1)[0]
+
+
+def trace_belief(policy, num_rooms: int, sub_episode_length: int, num_sub_episodes: int,
+                 task_seed: int = PICTURE_TASK_SEED, snapshot_steps: list[int] | None = None, samples: int = 8,
+                 seed: int = 0) -> BeliefTrace:
+    """Run `policy` (an `evaluate.Policy` trained on Rooms-N) for one meta-episode on the first held-out task of
+    `task_seed` (by default the meta-episode pictures' task) and read the world model's reward map at
+    `snapshot_steps` (default: `default_snapshot_steps`)."""
     config = policy.config
     env = Rooms(num_rooms, sub_episode_length, num_sub_episodes)
     meta = MetaEpisodeFn(env, reward_in_obs=config.reward_in_obs, time_in_obs=config.time_in_obs)
@@ -130,7 +140,7 @@ def trace_belief(policy, num_rooms: int, sub_episode_length: int, num_sub_episod
                            if snapshot_steps is None else snapshot_steps))
     if not all(0 <= s <= horizon for s in snapshots):
         raise ValueError(f"snapshot steps must lie in 0..{horizon}, got {snapshots}")
-    task = env.sample_task(jax.random.PRNGKey(task_seed))
+    task = env.sample_task(held_out_task_key(task_seed))
     meta_state, obs = meta.reset(jax.random.PRNGKey(seed), task)
     step_fn = jax.jit(meta.step)
     floor = floor_cells(num_rooms)
@@ -216,7 +226,7 @@ def rooms_env(env_id: str, env_kwargs: dict | None = None) -> Rooms | None:
     return env if isinstance(env, Rooms) else None
 
 
-def draw_policy_belief(policy, path: str | Path, task_seed: int = 0, title: str = "") -> Path:
+def draw_policy_belief(policy, path: str | Path, task_seed: int = PICTURE_TASK_SEED, title: str = "") -> Path:
     """`trace_belief` + `plot_belief` for a policy trained on a Rooms-N env (ValueError for any other env)."""
     config = policy.config
     env = rooms_env(config.env_id, config.env_kwargs)
