@@ -4,14 +4,15 @@
     python benchmarks/paper_table.py archive runs/paper_table_prnwind              # an evaluated sweep, kept small
     python benchmarks/paper_table.py table                                         # the report over every archive
 
-`run` trains the environment's plan below with `mamba-rl sweep` (run it again to continue: finished runs are
-skipped, stopped ones resumed), scores every run's best and latest checkpoints on 1000 held-out tasks with
-`mamba-rl evaluate-sweep`, writes the sweep's own report (with the trained-policy pictures, which need the
-checkpoints) and archives it. `archive` copies what the report reads, without checkpoints or replay, to
-benchmarks/results/paper_table/sweeps/<sweep name>/ (`--results` elsewhere): sweep_eval.json, the sweep's plan and report, and per run
-config.json, metrics.jsonl, eval_final.json and eval_sweep.json. `table` writes the report over all archived
-sweeps (`mamba-rl report DIR DIR ... --out`) to benchmarks/results/paper_table/report.{md,html} with
-summary.json (the report's summary rows); its trained-policy pictures are in each sweep's own report.
+`run` trains the environment's plan below with `mamba-rl sweep` commands into one directory (run it again to
+continue: finished runs are skipped, stopped ones resumed), scores every run's best and latest checkpoints on 1000
+held-out tasks with `mamba-rl evaluate-sweep`, writes the sweep's own report (with the trained-policy pictures,
+which need the checkpoints) and archives it. `archive` copies what the report reads, without checkpoints or
+replay, to benchmarks/results/paper_table/sweeps/<sweep name>/ (`--results` elsewhere): sweep_eval.json, the
+sweep's plan and report, and per run config.json, metrics.jsonl, eval_final.json and eval_sweep.json. `table`
+writes the report over all archived sweeps (`mamba-rl report DIR DIR ... --out`) to
+benchmarks/results/paper_table/report.{md,html} with summary.json (the report's summary rows); its trained-policy
+pictures are in each sweep's own report.
 """
 
 from __future__ import annotations
@@ -27,14 +28,14 @@ RUN_FILES = ("config.json", "metrics.jsonl", "eval_final.json", "eval_sweep.json
 SWEEP_FILES = ("sweep_plan.json", "sweep_status.json", "sweep_eval.json", "report.md", "report.html",
                "report_summary.json")
 
-# Per environment: the `mamba-rl sweep` arguments after --env. MAMBA runs the compute-lean preset, RL2 gets at
-# most MAMBA's wall-clock (each run stops at its step budget or at max_hours, whichever comes first). Each budget
-# is what fits one 3-hour working session on 2 cores with both methods and 2 seeds; docs/results.md ("The paper's
-# table beyond PRN") gives what each reached.
-PLANS: dict[str, list[str]] = {
-    # PRN's lean budget (500k real steps, ~36 min a seed on PRN); RL2 reached 211.7 on PRN at 7.7M steps
-    "PRN-Wind": ["--preset", "mamba-lean", "rl2", "--seeds", "0,1", "--steps", "mamba-lean=5e5",
-                 "--steps", "rl2=1.2e7", "--set", "max_hours=0.75"],
+# Per environment: the `mamba-rl sweep` commands (their arguments after --env), run one after the other into one
+# sweep directory. MAMBA runs the compute-lean preset, RL2 gets at most MAMBA's wall-clock (each run stops at its
+# step budget or at max_hours, whichever comes first). Each budget is what fits one 3-hour working session on 2
+# cores; docs/results.md ("The paper's table beyond PRN") gives what each reached.
+PLANS: dict[str, list[list[str]]] = {
+    # MAMBA: PRN's lean budget (500k real steps: 23-33 min a seed here); RL2 (~70k env steps/s on PRN-Wind): 0.4 h
+    "PRN-Wind": [["--preset", "mamba-lean", "--seeds", "0,1", "--steps", "5e5", "--set", "max_hours=0.75"],
+                 ["--preset", "rl2", "--seeds", "0,1", "--steps", "1e8", "--set", "max_hours=0.4"]],
 }
 
 
@@ -89,8 +90,8 @@ def main() -> None:
                         help="where the archives and the table go (benchmarks/results/paper_table)")
     args = parser.parse_args()
     if args.command == "run":
-        mamba_rl("sweep", "--env", args.env, *PLANS[args.env], "--out", str(args.out), "--no-progress",
-                 "--no-estimate")
+        for sweep in PLANS[args.env]:
+            mamba_rl("sweep", "--env", args.env, *sweep, "--out", str(args.out), "--no-progress", "--no-estimate")
         mamba_rl("evaluate-sweep", str(args.out), "--episodes", args.episodes, "--no-progress")
         mamba_rl("report", str(args.out))
         archive(args.out, args.results)

@@ -103,8 +103,8 @@ def results_blocks(sweep: Sweep, resamples: int) -> list[Block]:
     else:
         blocks.append(Paragraph("One env only: the IQM is per env (no normalisation across envs)."))
     if missing:
-        blocks.append(Paragraph("Paper methods without a run here (their presets do not exist yet or were not in "
-                                "the sweep): " + ", ".join(f"{preset_to_method()[p]} (`{p}`)" for p in missing)
+        blocks.append(Paragraph("Paper methods without a run here (their presets were not in the sweep): "
+                                + ", ".join(f"{preset_to_method()[p]} (`{p}`)" for p in missing)
                                 + "."))
     return blocks
 
