@@ -74,7 +74,7 @@ def table(results: Path = RESULTS) -> None:
     if not sweeps:
         raise SystemExit(f"error: no archived sweep under {results / 'sweeps'}: `run` or `archive` one first")
     mamba_rl("report", *map(str, sweeps), "--out", str(results / "report"), "--no-pictures")
-    shutil.copy2(results / "report_summary.json", results / "summary.json")
+    (results / "report_summary.json").replace(results / "summary.json")  # the name the table's readers look for
 
 
 def main() -> None:

@@ -12,8 +12,9 @@ from mamba_rl.config import make_config
 from mamba_rl.dreamer.agent import DreamerAgent
 from mamba_rl.dreamer.dists import twohot_bins, twohot_mean
 from mamba_rl.dreamer.rssm import LatentState, features
-from mamba_rl.envs.families.rooms.env import MOVES, ROOM_SIZE, is_floor, map_width
+from mamba_rl.envs.families.rooms.env import MOVES, ROOM_SIZE, goal_cells, is_floor, map_width
 from mamba_rl.evaluate import Policy
+from mamba_rl.run_setup import make_env
 from mamba_rl.viz.rooms_belief import (
     STAY,
     default_snapshot_steps,
@@ -92,6 +93,13 @@ def test_a_traced_meta_episode_and_its_picture(policy, tmp_path):
     steps = default_snapshot_steps(12, 2)
     assert steps == [0, 4, 8, 12, 16, 20]
     trace = trace_belief(policy, 2, 12, 2, task_seed=1)
+    vector = make_env(policy.config, 1, 0)
+    try:  # the task of the meta-episode pictures and of `mamba-rl eval` for that seed: the held-out set's first
+        first, second = vector.sample_tasks(2, 1)
+    finally:
+        vector.close()
+    np.testing.assert_array_equal(trace.goals, np.asarray(goal_cells(first.goal_corners)))
+    assert not np.array_equal(np.asarray(first.goal_corners), np.asarray(second.goal_corners))  # a check that bites
     horizon = 24
     assert trace.cells.shape == (horizon + 1, 2) and trace.rewards.shape == (horizon,)
     assert trace.maps.shape == (len(steps), ROOM_SIZE, map_width(2))
@@ -111,18 +119,3 @@ def test_a_traced_meta_episode_and_its_picture(policy, tmp_path):
     with pytest.raises(ValueError, match="snapshot steps"):
         trace_belief(policy, 2, 12, 2, snapshot_steps=[25])
 
-
-def test_the_belief_is_traced_on_the_meta_episode_pictures_task():
-    from mamba_rl.envs.families.rooms.env import Rooms
-    from mamba_rl.envs.registry import make_vector
-    from mamba_rl.viz.rooms_belief import held_out_task_key
-    from mamba_rl.viz.trajectories import PICTURE_TASK_SEED
-
-    vector = make_vector("Rooms-3", 1, seed=0)
-    try:
-        first, second = vector.sample_tasks(2, PICTURE_TASK_SEED)
-    finally:
-        vector.close()
-    traced = Rooms(3, 100, 2).sample_task(held_out_task_key(PICTURE_TASK_SEED))
-    np.testing.assert_array_equal(np.asarray(traced), np.asarray(first))
-    assert not np.array_equal(np.asarray(first), np.asarray(second))  # a different task would be caught

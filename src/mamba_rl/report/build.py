@@ -53,7 +53,7 @@ def header_blocks(sweep: Sweep) -> list[Block]:
         Heading(f"Sweep report: {sweep.name}", 1),
         Bullets([
             f"Sweep director{'ies' if len(sweep.roots) > 1 else 'y'}: "
-            + ", ".join(f"`{root.resolve()}`" for root in sweep.roots or [sweep.root]),
+            + ", ".join(f"`{root.resolve()}`" for root in sweep.roots),
             f"Report written: {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}; sweep evaluated: "
             f"{index.get('created', 'unknown')}",
             f"Held-out evaluation: {index.get('episodes', '?')} episodes (one meta-episode per task) per run and "

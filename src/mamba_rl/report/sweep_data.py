@@ -104,15 +104,18 @@ class Group:
 
 @dataclass
 class Sweep:
-    root: Path
+    roots: list[Path]  # the sweep directory read, or every one pooled here (`load_sweeps`)
     index: dict[str, Any]
     groups: list[Group]
-    roots: list[Path] = field(default_factory=list)  # every sweep directory pooled here (`load_sweeps`)
+
+    @property
+    def root(self) -> Path:
+        return self.roots[0]
 
     @property
     def name(self) -> str:
         """The sweep directory's name; the names joined by ' + ' for pooled sweeps."""
-        return " + ".join(root.resolve().name for root in self.roots or [self.root])
+        return " + ".join(root.resolve().name for root in self.roots)
 
     @property
     def envs(self) -> list[str]:
@@ -232,7 +235,7 @@ def load_sweep(root: str | Path) -> Sweep:
     # a group that evaluate-sweep did not average (its runs saw different task sets) is listed under "skipped" only
     groups = [Group(env, env_ids[env], preset, sorted(runs, key=lambda r: r.seed), records[(env, preset)])
               for (env, preset), runs in by_key.items() if (env, preset) in records]
-    return Sweep(root, index, groups, [root])
+    return Sweep([root], index, groups)
 
 
 def _pooled(values: list[Any]) -> Any:
@@ -266,4 +269,4 @@ def load_sweeps(roots: list[str | Path]) -> Sweep:
                         for sweep in sweeps for entry in sweep.skipped]
     groups = [Group(env, env_ids[env], preset, sorted(members, key=lambda r: r.seed))
               for (env, preset), members in runs.items()]
-    return Sweep(sweeps[0].root, index, groups, [sweep.root for sweep in sweeps])
+    return Sweep([sweep.root for sweep in sweeps], index, groups)

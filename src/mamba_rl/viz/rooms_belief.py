@@ -26,10 +26,10 @@ import numpy as np
 
 from mamba_rl.dreamer.dists import twohot_bins, twohot_mean
 from mamba_rl.dreamer.rssm import LatentState, features
-from mamba_rl.envs.core import jax_keys_from_rng
 from mamba_rl.envs.meta import MetaEpisodeFn
 from mamba_rl.envs.families.rooms.env import MOVES, ROOM_SIZE, Rooms, goal_cells, is_floor, map_width
 from mamba_rl.envs.registry import make_functional
+from mamba_rl.viz.policy_pictures import held_out_task
 from mamba_rl.viz.trajectories import PICTURE_TASK_SEED
 
 STAY = 0
@@ -120,12 +120,6 @@ def _query_rewards(policy, paths: list[list[int]], key: jax.Array, *, length: in
                                                 policy.carry.stoch[0], jnp.asarray(actions), lengths, key, samples))
 
 
-def held_out_task_key(task_seed: int) -> jax.Array:
-    """The key of the first task of the held-out set drawn from ``task_seed`` (as the vector env's
-    ``sample_tasks(1, task_seed)`` draws it): the task the meta-episode pictures show for that seed."""
-    return jax_keys_from_rng(np.random.default_rng(task_seed), 1)[0]
-
-
 def trace_belief(policy, num_rooms: int, sub_episode_length: int, num_sub_episodes: int,
                  task_seed: int = PICTURE_TASK_SEED, snapshot_steps: list[int] | None = None, samples: int = 8,
                  seed: int = 0) -> BeliefTrace:
@@ -140,7 +134,7 @@ def trace_belief(policy, num_rooms: int, sub_episode_length: int, num_sub_episod
                            if snapshot_steps is None else snapshot_steps))
     if not all(0 <= s <= horizon for s in snapshots):
         raise ValueError(f"snapshot steps must lie in 0..{horizon}, got {snapshots}")
-    task = env.sample_task(held_out_task_key(task_seed))
+    task = held_out_task(policy, task_seed)  # the meta-episode pictures' task for the same seed
     meta_state, obs = meta.reset(jax.random.PRNGKey(seed), task)
     step_fn = jax.jit(meta.step)
     floor = floor_cells(num_rooms)
