@@ -36,6 +36,10 @@ PLANS: dict[str, list[list[str]]] = {
     # MAMBA: PRN's lean budget (500k real steps: 23-33 min a seed here); RL2 (~70k env steps/s on PRN-Wind): 0.4 h
     "PRN-Wind": [["--preset", "mamba-lean", "--seeds", "0,1", "--steps", "5e5", "--set", "max_hours=0.75"],
                  ["--preset", "rl2", "--seeds", "0,1", "--steps", "1e8", "--set", "max_hours=0.4"]],
+    # MAMBA at the lean train ratio 0.04 (config.PRESET_ENV_DEFAULTS), 0.5 h a seed (~250k real steps); RL2: 0.3 h
+    "EscapeRoom": [["--preset", "mamba-lean", "--seeds", "0,1", "--steps", "3e5", "--set", "max_hours=0.5",
+                    "--set", "eval_every=25000"],
+                   ["--preset", "rl2", "--seeds", "0,1", "--steps", "1e8", "--set", "max_hours=0.3"]],
 }
 
 

@@ -145,7 +145,7 @@ def test_max_hours_ends_a_run_with_its_final_evaluation_and_a_resume_may_raise_i
                  "eval_every": 2400, "checkpoint_every": 2400, "log_every": 1}
     [same] = plan_sweep(["PRN"], ["rl2"], [0], 9600, tmp_path, overrides)
     [raised] = plan_sweep(["PRN"], ["rl2"], [0], 9600, tmp_path, {**overrides, "max_hours": 1.0})
-    assert (same.status, raised.status) == ("done", "interrupted")
+    assert (same.status, raised.status) == ("done", "extended")
     # --resume may change max_hours, as it may change --steps; the run then goes on to its step budget
     assert cli.main(["train", "--logdir", str(run), "--resume", "--no-progress", "--set", "max_hours=0"]) == 0
     final = json.loads((run / "eval_final.json").read_text())

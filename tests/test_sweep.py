@@ -143,7 +143,7 @@ def test_a_run_sweeping_to_more_steps_is_resumed_not_restarted(sequential_sweep,
     result = sweep_command(sweep_env, out, "--no-estimate", seeds="1", steps=MORE_STEPS)  # seed 0
     assert result.returncode == 0, result.report
     (planned,) = read(out / "sweep_plan.json")["runs"]
-    assert planned["status"] == "interrupted" and planned["env_steps"] >= STEPS and planned["steps"] == MORE_STEPS
+    assert planned["status"] == "extended" and planned["env_steps"] >= STEPS and planned["steps"] == MORE_STEPS
     final = read(directory / "eval_final.json")
     assert final["env_steps"] >= MORE_STEPS and final["updates"] > final_before["updates"]
     assert read(directory / "config.json")["steps"] == MORE_STEPS
@@ -171,7 +171,7 @@ def test_plan_reads_each_status_from_the_run_directory(sequential_sweep, tmp_pat
     assert runs[2].status == "new" and "before its first checkpoint" in runs[2].reason  # trained from the start
     assert runs[3].status == "new" and runs[3].env_steps == 0
     longer = {r.seed: r for r in plan_sweep(["mamba_rl/PRN-v0"], ["mamba"], [0], MORE_STEPS, out, overrides)}
-    assert longer[0].status == "interrupted" and longer[0].target_steps == MORE_STEPS  # the alias is the same env
+    assert longer[0].status == "extended" and longer[0].target_steps == MORE_STEPS  # the alias is the same env
     other = plan_sweep(["PRN"], ["mamba"], [0], STEPS, out, {**overrides, "batch_size": 3})
     assert other[0].status == "blocked" and "batch_size" in other[0].reason
 

@@ -207,7 +207,10 @@ PRESET_ENV_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
     "mamba-fast": {"PRN": dict(train_ratio=0.02)},
     # PRN-Wind is PRN with a drift: the reference's ratio there (0.2, 20x PRN's) costs ~6 h per 500k steps with the
     # lean update, so the lean preset keeps PRN's ratio (docs/results.md, "The paper's table beyond PRN").
-    "mamba-lean": {"PRN": dict(train_ratio=0.02), "PRN-Wind": dict(train_ratio=0.02)},
+    # Escape Room: the reference's 0.2 is 5x the lean run's 0.04 (~30k updates, >2 h per 300k steps); at 0.04 seed 0
+    # reached 59.5 on 1000 tasks at 100k steps in 12 min (benchmarks/results/paper_table/probes/).
+    "mamba-lean": {"PRN": dict(train_ratio=0.02), "PRN-Wind": dict(train_ratio=0.02),
+                   "EscapeRoom": dict(train_ratio=0.04)},
     "mamba-tiny": {"PRN": dict(env_kwargs={"sub_episode_length": 30}),
                    "PRN-Wind": dict(env_kwargs={"sub_episode_length": 30})},
 }

@@ -6,8 +6,10 @@ All runs share `--steps` and the `--set` overrides.
 
 What a run's directory says before the sweep starts it:
     done         eval_final.json holds a final evaluation at >= --steps env steps: skipped
-    interrupted  a `latest` checkpoint, no such final evaluation (a stopped run, or one finished at fewer steps):
-                 resumed (`resume=True`), its step budget raised to --steps if that is larger
+    interrupted  a `latest` checkpoint, no final evaluation (a stopped run): resumed (`resume=True`), its step
+                 budget raised to --steps if that is larger
+    extended     a final evaluation below --steps, or one stopped by a max_hours the sweep raises (a run that
+                 finished on a smaller budget): resumed, as an interrupted one is, to the larger budget
     new          no run there yet, or one stopped before its first checkpoint: trained from the start
     blocked      a run that cannot be continued here: its config differs from the sweep's (apart from `steps`);
                  left untouched
@@ -65,6 +67,7 @@ PLAN_FILE = "sweep_plan.json"
 STATUS_FILE = "sweep_status.json"
 FINAL_EVAL_FILE = "eval_final.json"  # what `RunLoop.finish` writes at the end of a run
 BACKENDS = ("sequential", "seeds", "pool", "ray")
+RESUMED = ("interrupted", "extended")  # the statuses a sweep resumes
 RAY_MISSING = "the ray backend needs Ray: install the cluster extra: pip install 'mamba-rl[cluster]'"
 ESTIMATE_INCLUDES = ("update compilation + updates x measured update time (x chunk_length / meta-episode length "
                      "for sampling=chunks) + steps / measured collection rate + evaluations x their act-and-step "
@@ -91,7 +94,7 @@ class PlannedRun:
     seed: int
     run_dir: Path
     config: Config  # what a new run trains (steps = --steps)
-    status: str = "new"  # new | interrupted | done | blocked
+    status: str = "new"  # new | interrupted | extended | done | blocked
     reason: str = ""  # why a run is blocked (or, for a new one, restarted)
     env_steps: int = 0  # how far the run in the directory got
     target_steps: int = 0  # the env steps it will have when done
@@ -103,11 +106,15 @@ class PlannedRun:
 
     @property
     def to_do(self) -> bool:
-        return self.status in ("new", "interrupted")
+        return self.status == "new" or self.resumes
+
+    @property
+    def resumes(self) -> bool:
+        return self.status in RESUMED
 
     def job(self) -> tuple[Config | int, str, bool]:
         """`train_one`'s arguments: a new run's config, or a resumed run's step budget (its saved config is kept)."""
-        if self.status == "interrupted":
+        if self.resumes:
             return self.target_steps, str(self.run_dir), True
         return self.config, str(self.run_dir), False
 
@@ -219,8 +226,10 @@ def read_status(run: PlannedRun) -> None:
         run.status, run.env_steps, run.target_steps = "new", 0, requested
         run.reason = "stopped before its first checkpoint: trained from the start"
         return
-    run.status, run.env_steps = "interrupted", int(latest)
+    run.status, run.env_steps = ("interrupted" if final is None else "extended"), int(latest)
     run.target_steps = max(int(saved.get("steps", requested)), requested)
+    if final is not None:
+        run.reason = f"finished at {int(final.get('env_steps', 0)):,} steps on a smaller budget: continued"
 
 
 def _read_json(path: Path) -> dict[str, Any] | None:
@@ -452,7 +461,7 @@ def print_outcome(book: StatusBook, console) -> None:
         table.add_column(column, justify="left" if column == "run" else "right")
     for row in book.record["runs"]:
         name = f"{Path(row['run_dir']).parent.parent.name}/{row['preset']}/seed_{row['seed']}"
-        ran = row["status_before"] in ("new", "interrupted")
+        ran = row["status_before"] in ("new", *RESUMED)
         table.add_row(name, row["status_before"], row["status_after"], format_duration(row["wall_s"]) if ran else "-",
                       format_duration(row["estimate_s"]) if ran else "-",
                       f"{row['return_mean']:.2f}" if "return_mean" in row else "-")
@@ -528,7 +537,7 @@ def run_seed_groups(runs: list[PlannedRun], book: StatusBook, progress: bool) ->
         seeds = [run.seed for run in group]
         print(f"{group[0].name.rsplit('/', 1)[0]}: seeds {', '.join(map(str, seeds))} together: {status}, to "
               f"{target_steps:,} steps", flush=True)
-        resume = status == "interrupted"
+        resume = status in RESUMED
         start = time.perf_counter()
         try:
             summaries = train_seeds(target_steps if resume else group[0].config, seeds, logdir, resume=resume,
