@@ -43,10 +43,10 @@ PLANS: dict[str, list[list[str]]] = {
 }
 
 
-def mamba_rl(*args: str) -> None:
+def mamba_rl(*args: str, cwd: Path | None = None) -> None:
     command = [str(Path(sys.executable).with_name("mamba-rl")), *args]
     print("$", " ".join(command), flush=True)
-    subprocess.run(command, check=True)
+    subprocess.run(command, check=True, cwd=cwd)
 
 
 def archive(sweep_dir: Path, results: Path = RESULTS) -> Path:
@@ -77,7 +77,9 @@ def table(results: Path = RESULTS) -> None:
     sweeps = sorted(path.parent for path in (results / "sweeps").glob("*/sweep_eval.json"))
     if not sweeps:
         raise SystemExit(f"error: no archived sweep under {results / 'sweeps'}: `run` or `archive` one first")
-    mamba_rl("report", *map(str, sweeps), "--out", str(results / "report"), "--no-pictures")
+    # from the repository root, so that the report names the archives by their paths in it
+    mamba_rl("report", *map(str, sweeps), "--out", str(results / "report"), "--no-pictures",
+             cwd=Path(__file__).resolve().parent.parent)
     (results / "report_summary.json").replace(results / "summary.json")  # the name the table's readers look for
 
 

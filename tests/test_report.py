@@ -438,6 +438,17 @@ def test_cli_report_without_pictures(tmp_path, capsys):
     assert "r.html" in capsys.readouterr().out
 
 
+def test_the_report_names_a_sweep_below_the_working_directory_by_its_relative_path(tmp_path, monkeypatch):
+    root = write_sweep(tmp_path / "results" / "sweep")
+    monkeypatch.chdir(tmp_path)
+    assert main(["report", str(root), "--no-pictures", "--out", "r"]) == 0
+    assert "Sweep directory: `results/sweep`" in (tmp_path / "r.md").read_text(encoding="utf-8")
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")  # a sweep outside the working directory keeps its absolute path
+    assert main(["report", str(root), "--no-pictures", "--out", str(tmp_path / "r2")]) == 0
+    assert f"Sweep directory: `{root.resolve()}`" in (tmp_path / "r2.md").read_text(encoding="utf-8")
+
+
 def test_cli_report_of_an_unevaluated_sweep(tmp_path, capsys):
     assert main(["report", str(tmp_path)]) == 2
     error = capsys.readouterr().err

@@ -53,7 +53,7 @@ def header_blocks(sweep: Sweep) -> list[Block]:
         Heading(f"Sweep report: {sweep.name}", 1),
         Bullets([
             f"Sweep director{'ies' if len(sweep.roots) > 1 else 'y'}: "
-            + ", ".join(f"`{root.resolve()}`" for root in sweep.roots),
+            + ", ".join(f"`{shown_path(root)}`" for root in sweep.roots),
             f"Report written: {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}; sweep evaluated: "
             f"{index.get('created', 'unknown')}",
             f"Held-out evaluation: {index.get('episodes', '?')} episodes (one meta-episode per task) per run and "
@@ -64,6 +64,16 @@ def header_blocks(sweep: Sweep) -> list[Block]:
         Paragraph("Held-out task-set hashes (runs with the same hash were scored on the same tasks):"),
         Bullets(hash_items),
     ]
+
+
+def shown_path(path: Path) -> Path:
+    """A directory as a report names it: relative to the working directory when below it (so a report committed
+    with its sweep names no machine's paths), else absolute."""
+    path = path.resolve()
+    try:
+        return path.relative_to(Path.cwd().resolve())
+    except ValueError:
+        return path
 
 
 def results_blocks(sweep: Sweep, resamples: int) -> list[Block]:
