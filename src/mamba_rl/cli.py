@@ -64,7 +64,7 @@ def _train(args: argparse.Namespace) -> int:
     for run_dir in run_dirs:
         check_run_dir(run_dir)
     # resumed: the saved config, with an optional new budget
-    config = _resumed_budget(args, overrides, run_dirs) if args.resume else _requested_config(args)
+    config = _resumed_budget(args, overrides, run_dirs) if args.resume else _requested_config(args, overrides)
     progress = "lines" if args.no_progress else True
     try:
         if args.seeds is None:
@@ -80,7 +80,7 @@ def _train(args: argparse.Namespace) -> int:
 
 def _print_help_config(args: argparse.Namespace) -> int:
     """`train --help-config`: every config field with the value this run would get."""
-    config = _requested_config(args)
+    config = _requested_config(args, _overrides(args))
     print(f"config fields with the values of --env {config.env_id} --preset {config.preset}"
           f"{' and the given --config / --set' if args.config or args.set else ''}:")
     print(describe_fields(config))
@@ -131,14 +131,12 @@ def _overrides(args: argparse.Namespace) -> dict:
     return overrides
 
 
-def _requested_config(args: argparse.Namespace):
+def _requested_config(args: argparse.Namespace, overrides: dict):
     """The Config a fresh run of these arguments gets: --env and --preset, else the --config file's env_id and
-    preset, else PRN and mamba; then the file's fields and the overrides."""
-    overrides = _overrides(args)
+    preset, else PRN and mamba; then the file's fields and the overrides (`_overrides(args)`)."""
+    overrides = dict(overrides)
     env_id = _first_given(args.env, overrides.pop("env_id", None), "PRN")  # --env "" is an error, not PRN
     preset = _first_given(args.preset, overrides.pop("preset", None), "mamba")
-    overrides.pop("env_id", None)
-    overrides.pop("preset", None)
     config = make_config(preset, env_id, overrides)
     agent_of(config.agent).check_fields(config, given=overrides)  # e.g. --set deter=64 with --preset rl2
     return config
