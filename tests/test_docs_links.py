@@ -1,5 +1,5 @@
-"""The README stays short, and every relative link in README.md and docs/*.md points at a file (and a heading) that
-exists."""
+"""The README stays short, and every relative link in README.md, docs/*.md, benchmarks/README.md and the examples'
+READMEs points at a file (and a heading) that exists."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+CHECKED_PAGES = [*PAGES, ROOT / "benchmarks" / "README.md", *sorted((ROOT / "examples").glob("*/README.md"))]
 LINK = re.compile(r"(?<!\\)\[[^\]]*\]\(([^)\s]+)\)")  # [text](target) and ![alt](target)
 
 
@@ -42,8 +43,9 @@ def test_readme_is_at_most_200_lines():
 
 
 def test_every_relative_link_points_at_an_existing_file_and_heading():
+    assert len(CHECKED_PAGES) > len(PAGES) + 1, "the examples' READMEs are found"
     broken = []
-    for page in PAGES:
+    for page in CHECKED_PAGES:
         for target in relative_links(page):
             path, _, anchor = target.partition("#")
             file = (page.parent / path).resolve() if path else page
