@@ -36,10 +36,11 @@ PLANS: dict[str, list[list[str]]] = {
     # MAMBA: PRN's lean budget (500k real steps: 23-33 min a seed here); RL2 (~70k env steps/s on PRN-Wind): 0.4 h
     "PRN-Wind": [["--preset", "mamba-lean", "--seeds", "0,1", "--steps", "5e5", "--set", "max_hours=0.75"],
                  ["--preset", "rl2", "--seeds", "0,1", "--steps", "1e8", "--set", "max_hours=0.4"]],
-    # MAMBA at the lean train ratio 0.04 (config.PRESET_ENV_DEFAULTS), 0.5 h a seed (~250k real steps); RL2: 0.3 h
-    "EscapeRoom": [["--preset", "mamba-lean", "--seeds", "0,1", "--steps", "3e5", "--set", "max_hours=0.5",
+    # MAMBA at the lean train ratio 0.04 (config.PRESET_ENV_DEFAULTS), 0.7 h a seed (~340k real steps; first
+    # planned at 0.5 h, raised when seed 0 was still rising there: 43.8, 52.3, 61.2 over its last 50k); RL2: 0.25 h
+    "EscapeRoom": [["--preset", "mamba-lean", "--seeds", "0,1", "--steps", "4e5", "--set", "max_hours=0.7",
                     "--set", "eval_every=25000"],
-                   ["--preset", "rl2", "--seeds", "0,1", "--steps", "1e8", "--set", "max_hours=0.3"]],
+                   ["--preset", "rl2", "--seeds", "0,1", "--steps", "1e8", "--set", "max_hours=0.25"]],
 }
 
 

@@ -1,6 +1,7 @@
 """The model-free baselines as presets: config, run directory, eval, resume, sweep estimate, seeds."""
 
 import json
+import shutil
 
 import jax
 import numpy as np
@@ -131,7 +132,7 @@ def test_rl2_run_directory_ctrl_c_exact_resume_and_eval(tmp_path, capsys):
 
 
 def test_max_hours_ends_a_run_with_its_final_evaluation_and_a_resume_may_raise_it(tmp_path, capsys):
-    from mamba_rl.sweep import plan_sweep
+    from mamba_rl.sweep import plan_sweep, train_one
 
     # the wall-clock budget (the loop's, so any agent's): spent after the first iteration, then the final evaluation
     run = tmp_path / "PRN" / "rl2" / "seed_0"  # where a sweep of PRN x rl2 puts seed 0
@@ -146,11 +147,19 @@ def test_max_hours_ends_a_run_with_its_final_evaluation_and_a_resume_may_raise_i
     [same] = plan_sweep(["PRN"], ["rl2"], [0], 9600, tmp_path, overrides)
     [raised] = plan_sweep(["PRN"], ["rl2"], [0], 9600, tmp_path, {**overrides, "max_hours": 1.0})
     assert (same.status, raised.status) == ("done", "extended")
-    # --resume may change max_hours, as it may change --steps; the run then goes on to its step budget
-    assert cli.main(["train", "--logdir", str(run), "--resume", "--no-progress", "--set", "max_hours=0"]) == 0
+    # the sweep gives the extended run its raised max_hours, so that it trains on to its step budget
+    by_cli = tmp_path / "by_cli"
+    shutil.copytree(run, by_cli)
+    outcome = train_one(*raised.job())
+    assert outcome["status"] == "done", outcome
     final = json.loads((run / "eval_final.json").read_text())
     assert final["env_steps"] == 9600 and "stopped_by" not in final
-    assert json.loads((run / "config.json").read_text())["max_hours"] == 0
+    assert json.loads((run / "config.json").read_text())["max_hours"] == 1.0
+    # --resume may change max_hours, as it may change --steps; the run then goes on to its step budget
+    assert cli.main(["train", "--logdir", str(by_cli), "--resume", "--no-progress", "--set", "max_hours=0"]) == 0
+    final = json.loads((by_cli / "eval_final.json").read_text())
+    assert final["env_steps"] == 9600 and "stopped_by" not in final
+    assert json.loads((by_cli / "config.json").read_text())["max_hours"] == 0
 
 
 def test_sweep_estimates_a_baseline_from_its_iteration_time():

@@ -6,8 +6,8 @@ All runs share `--steps` and the `--set` overrides.
 
 What a run's directory says before the sweep starts it:
     done         eval_final.json holds a final evaluation at >= --steps env steps: skipped
-    interrupted  a `latest` checkpoint, no final evaluation (a stopped run): resumed (`resume=True`), its step
-                 budget raised to --steps if that is larger
+    interrupted  a `latest` checkpoint, no final evaluation (a stopped run): resumed (`resume=True`) with the
+                 sweep's max_hours, its step budget raised to --steps if that is larger
     extended     a final evaluation below --steps, or one stopped by a max_hours the sweep raises (a run that
                  finished on a smaller budget): resumed, as an interrupted one is, to the larger budget
     new          no run there yet, or one stopped before its first checkpoint: trained from the start
@@ -112,10 +112,16 @@ class PlannedRun:
     def resumes(self) -> bool:
         return self.status in RESUMED
 
-    def job(self) -> tuple[Config | int, str, bool]:
-        """`train_one`'s arguments: a new run's config, or a resumed run's step budget (its saved config is kept)."""
+    @property
+    def budget(self) -> dict[str, Any]:
+        """What a resumed run is given: the sweep's step and wall-clock budgets (the rest of its saved config is
+        kept), so that a sweep that raises max_hours trains a run its old max_hours had stopped."""
+        return {"steps": self.target_steps, "max_hours": self.config.max_hours}
+
+    def job(self) -> tuple[Config | dict, str, bool]:
+        """`train_one`'s arguments: a new run's config, or a resumed run's budget."""
         if self.resumes:
-            return self.target_steps, str(self.run_dir), True
+            return self.budget, str(self.run_dir), True
         return self.config, str(self.run_dir), False
 
     def row(self) -> dict[str, Any]:
@@ -483,8 +489,8 @@ def _failure(error: BaseException, wall_s: float | None) -> dict[str, Any]:
             "traceback": "".join(traceback.format_exception(type(error), error, error.__traceback__))}
 
 
-def train_one(config: Config | int, run_dir: str, resume: bool, progress: bool = False) -> dict[str, Any]:
-    """Train one run (or resume it: `config` is then its step budget); returns its outcome instead of raising."""
+def train_one(config: Config | int | dict, run_dir: str, resume: bool, progress: bool = False) -> dict[str, Any]:
+    """Train one run (or resume it: `config` is then its budget); returns its outcome instead of raising."""
     start = time.perf_counter()
     try:
         from mamba_rl.runs.loop import train  # the CLI starts without JAX
@@ -540,7 +546,7 @@ def run_seed_groups(runs: list[PlannedRun], book: StatusBook, progress: bool) ->
         resume = status in RESUMED
         start = time.perf_counter()
         try:
-            summaries = train_seeds(target_steps if resume else group[0].config, seeds, logdir, resume=resume,
+            summaries = train_seeds(group[0].budget if resume else group[0].config, seeds, logdir, resume=resume,
                                     progress=progress)
         except Exception as error:  # noqa: BLE001 - a failed group is reported, the sweep goes on
             for run in group:
