@@ -91,6 +91,17 @@ def test_mamba_fast_is_the_paper_agent_with_its_documented_changes_only():
     assert paper["reward_head_input"] == "features"  # the paper's reward head on [stoch, deter]
 
 
+def test_mamba_lean_per_family_settings_reach_every_id_of_the_family_and_yield_to_the_user():
+    # Rooms: Escape Room's ratio and the reference's horizon schedule scaled to a lean run (config.py says why)
+    for env_id in ("Rooms-3", "Rooms-6", "mamba_rl/Rooms4-v0"):
+        lean, paper = make_config("mamba-lean", env_id), make_config("mamba", env_id)
+        assert (lean.train_ratio, lean.wm_horizon_steps) == (0.04, 300_000)
+        assert (paper.train_ratio, paper.wm_horizon_steps) == (0.1, 2_500_000)
+    assert make_config("mamba-lean", "EscapeRoom").train_ratio == 0.04
+    assert make_config("mamba-lean", "EscapeRoom").wm_horizon_steps == make_config("mamba", "EscapeRoom").wm_horizon_steps
+    assert make_config("mamba-lean", "Rooms-3", {"wm_horizon_steps": 0}).wm_horizon_steps == 0
+
+
 def test_every_preset_builds_and_validates():
     for name in PRESETS:
         assert make_config(name, "PRN").preset == name

@@ -209,8 +209,12 @@ PRESET_ENV_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
     # lean update, so the lean preset keeps PRN's ratio (docs/results.md, "The paper's table beyond PRN").
     # Escape Room: the reference's 0.2 is 5x the lean run's 0.04 (~30k updates, >2 h per 300k steps); at 0.04 seed 0
     # reached 59.5 on 1000 tasks at 100k steps in 12 min (benchmarks/results/paper_table/probes/).
+    # Rooms: Escape Room's lean ratio 0.04 (the reference's 0.1 would halve the steps a 0.6 h run reaches: ~51
+    # against ~23 min per 300k here, `mamba-rl sweep --dry-run`), and the reference's horizon schedule scaled to
+    # the lean run's length: it reaches the full meta-episode at 5/6 of its 3M real steps (2.5M), so here at
+    # 300k of ~360k; at 2.5M the world model would still see only the first ~70 of 200 steps at the end.
     "mamba-lean": {"PRN": dict(train_ratio=0.02), "PRN-Wind": dict(train_ratio=0.02),
-                   "EscapeRoom": dict(train_ratio=0.04)},
+                   "EscapeRoom": dict(train_ratio=0.04), "Rooms": dict(train_ratio=0.04, wm_horizon_steps=300_000)},
     "mamba-tiny": {"PRN": dict(env_kwargs={"sub_episode_length": 30}),
                    "PRN-Wind": dict(env_kwargs={"sub_episode_length": 30})},
 }
