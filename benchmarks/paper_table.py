@@ -42,7 +42,7 @@ PLANS: dict[str, list[list[str]]] = {
                     "--set", "eval_every=25000"],
                    ["--preset", "rl2", "--seeds", "0,1", "--steps", "1e8", "--set", "max_hours=0.25"]],
     # MAMBA at the lean Rooms settings (train ratio 0.04, horizon schedule over 300k: config.PRESET_ENV_DEFAULTS),
-    # 0.6 h a seed (~360k real steps estimated); RL2: 0.25 h
+    # 0.6 h a seed (~360k real steps estimated; measured 360k-393k); RL2: 0.25 h
     "Rooms-3": [["--preset", "mamba-lean", "--seeds", "0,1", "--steps", "4e5", "--set", "max_hours=0.6",
                  "--set", "eval_every=25000"],
                 ["--preset", "rl2", "--seeds", "0,1", "--steps", "1e8", "--set", "max_hours=0.25"]],

@@ -18,6 +18,7 @@ from mamba_rl.run_setup import make_env
 from mamba_rl.viz.rooms_belief import (
     STAY,
     default_snapshot_steps,
+    draw_policy_belief,
     floor_cells,
     plot_belief,
     predicted_arrival_rewards,
@@ -119,3 +120,12 @@ def test_a_traced_meta_episode_and_its_picture(policy, tmp_path):
     with pytest.raises(ValueError, match="snapshot steps"):
         trace_belief(policy, 2, 12, 2, snapshot_steps=[25])
 
+
+
+def test_the_belief_picture_says_why_a_model_free_baseline_has_none(tmp_path):
+    class BaselineOnRooms:  # what the picture reads first of a trained policy: its config
+        config = make_config("rl2", "Rooms-3")
+
+    with pytest.raises(ValueError, match=r"model-free baseline \(rl2\) has none"):
+        draw_policy_belief(BaselineOnRooms(), tmp_path / "belief.png")
+    assert not (tmp_path / "belief.png").exists()

@@ -23,6 +23,7 @@ class Agent:
     hyperparameters: str | None = None  # describe(config) -> text: the agent's own hyperparameters (`baseline.*`)
     reads_baseline: bool = False  # whether `config.baseline` sets this agent's hyperparameters
     reads_only: tuple[str, ...] | None = None  # the config fields this agent reads (None: all of them)
+    world_model: bool = False  # whether its policy carries a world model (the Rooms belief picture reads one)
 
     @staticmethod
     def resolve(spec: str) -> Any:
@@ -80,7 +81,7 @@ _BASELINE = dict(learner="mamba_rl.baselines.learner:run_learner",
 AGENTS: dict[str, Agent] = {
     "dreamer": Agent("dreamer", learner="mamba_rl.runs.dreamer:DreamerLearner",
                      checkpoint_loader="mamba_rl.runs.dreamer:load_checkpoint", timing="mamba_rl.bench:sweep_timing",
-                     seeds_learner="mamba_rl.runs.seeds:SeedsLearner"),
+                     seeds_learner="mamba_rl.runs.seeds:SeedsLearner", world_model=True),
     **{name: Agent(name, **_BASELINE) for name in ("rl2", "varibad", "hyperx")},
 }
 

@@ -29,6 +29,7 @@ from mamba_rl.dreamer.rssm import LatentState, features
 from mamba_rl.envs.meta import MetaEpisodeFn
 from mamba_rl.envs.families.rooms.env import MOVES, ROOM_SIZE, Rooms, goal_cells, is_floor, map_width
 from mamba_rl.envs.registry import make_functional
+from mamba_rl.runs.agents import agent_of
 from mamba_rl.viz.policy_pictures import held_out_task
 from mamba_rl.viz.trajectories import PICTURE_TASK_SEED
 
@@ -221,8 +222,12 @@ def rooms_env(env_id: str, env_kwargs: dict | None = None) -> Rooms | None:
 
 
 def draw_policy_belief(policy, path: str | Path, task_seed: int = PICTURE_TASK_SEED, title: str = "") -> Path:
-    """`trace_belief` + `plot_belief` for a policy trained on a Rooms-N env (ValueError for any other env)."""
+    """`trace_belief` + `plot_belief` for MAMBA's (or a Dreamer's) policy on a Rooms-N env (ValueError for any other
+    env, or for a model-free baseline: it has no world model to read)."""
     config = policy.config
+    if not agent_of(config.agent).world_model:
+        raise ValueError(f"the belief picture reads the world model's reward predictions, and a model-free baseline "
+                         f"({config.agent}) has none")
     env = rooms_env(config.env_id, config.env_kwargs)
     if env is None:
         raise ValueError(f"the belief picture is for Rooms-N runs, not {config.env_id}")
