@@ -121,7 +121,6 @@ def test_a_traced_meta_episode_and_its_picture(policy, tmp_path):
         trace_belief(policy, 2, 12, 2, snapshot_steps=[25])
 
 
-
 def test_the_belief_picture_says_why_a_model_free_baseline_has_none(tmp_path):
     class BaselineOnRooms:  # what the picture reads first of a trained policy: its config
         config = make_config("rl2", "Rooms-3")
