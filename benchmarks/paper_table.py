@@ -46,6 +46,11 @@ PLANS: dict[str, list[list[str]]] = {
     "Rooms-3": [["--preset", "mamba-lean", "--seeds", "0,1", "--steps", "4e5", "--set", "max_hours=0.6",
                  "--set", "eval_every=25000"],
                 ["--preset", "rl2", "--seeds", "0,1", "--steps", "1e8", "--set", "max_hours=0.25"]],
+    # Rooms-4 at the same Rooms settings, 0.75 h a seed (the dry-run estimate: 59 min per 400k real steps, so
+    # ~300k: the horizon schedule is full at the end); RL2: 0.25 h
+    "Rooms-4": [["--preset", "mamba-lean", "--seeds", "0,1", "--steps", "4e5", "--set", "max_hours=0.75",
+                 "--set", "eval_every=25000"],
+                ["--preset", "rl2", "--seeds", "0,1", "--steps", "1e8", "--set", "max_hours=0.25"]],
 }
 
 

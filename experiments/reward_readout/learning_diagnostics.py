@@ -5,8 +5,9 @@
 
 Takes the newest replayed meta-episodes that contain a reward, runs the posterior of the checkpoint's world model
 over them, and compares the reward head's mean prediction with the real reward at the rewarded steps and
-elsewhere, and the critic's value at rewarded steps against the rest. A world model that cannot reproduce the
-reward it was given (the reward is even part of the observation) gives imagination nothing to learn from.
+elsewhere (and at the arrivals alone: rewarded steps after an unrewarded one), and the critic's value at rewarded
+steps against the rest. A world model that cannot reproduce the reward it was given (the reward is even part of
+the observation) gives imagination nothing to learn from.
 """
 
 from __future__ import annotations
@@ -47,6 +48,9 @@ def diagnose(run_dir: Path, checkpoint: str = "latest", recent: int = 300, seque
     value = two_hot_mean(critic.mlp(feat), bins)
     real = np.asarray(stack("reward"))
     hit = real > 0
+    # The arrivals: rewarded steps after an unrewarded one. Where the agent then sits on a paying cell (the last
+    # goal of Rooms), those later steps dominate `hit`; the arrivals alone say whether one-off goals are predicted.
+    onset = hit & ~np.pad(hit[:, :-1], ((0, 0), (1, 0)))  # [B, T]
     # What the posterior adds to the prior at a step (nats), and whether the features carry the step's reward at
     # all: the decoder's reconstruction of the observation's reward entry (the observation ends [r, t / H]).
     kl = np.asarray(jnp.sum(categorical_kl(post, world_model.rssm.prior_log_probs(states.deter)), -1))  # [B, T]
@@ -62,6 +66,12 @@ def diagnose(run_dir: Path, checkpoint: str = "latest", recent: int = 300, seque
         "predicted_reward_elsewhere": float(predicted[~hit].mean()),
         "value_at_rewarded_steps": float(value[hit].mean()), "value_elsewhere": float(value[~hit].mean()),
         "value_std_over_steps": float(value.std()),
+        "onset_steps": int(onset.sum()), "real_reward_at_onset_steps": float(real[onset].mean()),
+        "predicted_reward_at_onset_steps": float(predicted[onset].mean()),
+        "value_at_onset_steps": float(value[onset].mean()),
+        # one step later: a head that lags the reward by a step would show it here
+        "predicted_reward_after_onset_steps": float(predicted[:, 1:][onset[:, :-1]].mean()),
+        "decoded_reward_at_onset_steps": float(decoded_reward[onset].mean()),
         "decoded_reward_at_rewarded_steps": float(decoded_reward[hit].mean()),
         "decoded_reward_elsewhere": float(decoded_reward[~hit].mean()),
         "posterior_kl_at_rewarded_steps": float(kl[hit].mean()), "posterior_kl_elsewhere": float(kl[~hit].mean()),
