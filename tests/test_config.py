@@ -100,6 +100,11 @@ def test_mamba_lean_per_family_settings_reach_every_id_of_the_family_and_yield_t
     assert make_config("mamba-lean", "EscapeRoom").train_ratio == 0.04
     assert make_config("mamba-lean", "EscapeRoom").wm_horizon_steps == make_config("mamba", "EscapeRoom").wm_horizon_steps
     assert make_config("mamba-lean", "Rooms-3", {"wm_horizon_steps": 0}).wm_horizon_steps == 0
+    # Reacher-N: the family's (the reference's) train ratio, the horizon schedule over 250k real steps
+    for env_id in ("Reacher-1", "Reacher-4"):
+        lean, paper = make_config("mamba-lean", env_id), make_config("mamba", env_id)
+        assert (lean.train_ratio, lean.wm_horizon_steps) == (paper.train_ratio, 250_000) == (0.03, 250_000)
+        assert paper.wm_horizon_steps == 2_500_000
 
 
 def test_every_preset_builds_and_validates():

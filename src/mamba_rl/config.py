@@ -213,8 +213,11 @@ PRESET_ENV_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
     # against ~23 min per 300k here, `mamba-rl sweep --dry-run`), and the reference's horizon schedule scaled to
     # the lean run's length: it reaches the full meta-episode at 5/6 of its 3M real steps (2.5M), so here at
     # 300k of ~360k; at 2.5M the world model would still see only the first ~70 of 200 steps at the end.
+    # Reacher: the family's ratio (the reference's 0.03), the horizon schedule scaled as the reference's (full at
+    # 1/4 of its 10M real steps): 250k of the ~1M a 3 h run reaches (~125 real steps/s here, a 0.4 h probe).
     "mamba-lean": {"PRN": dict(train_ratio=0.02), "PRN-Wind": dict(train_ratio=0.02),
-                   "EscapeRoom": dict(train_ratio=0.04), "Rooms": dict(train_ratio=0.04, wm_horizon_steps=300_000)},
+                   "EscapeRoom": dict(train_ratio=0.04), "Rooms": dict(train_ratio=0.04, wm_horizon_steps=300_000),
+                   "Reacher": dict(wm_horizon_steps=250_000)},
     "mamba-tiny": {"PRN": dict(env_kwargs={"sub_episode_length": 30}),
                    "PRN-Wind": dict(env_kwargs={"sub_episode_length": 30})},
 }
