@@ -1,6 +1,7 @@
 """The paper's table beyond PRN on two cores, one environment at a time, through the project's own commands.
 
     python benchmarks/paper_table.py run PRN-Wind --out runs/paper_table_prnwind   # sweep, evaluate, report, archive
+    python benchmarks/paper_table.py run Reacher-1 --only 2 --out runs/paper_table_reacher1_s1   # one command of it
     python benchmarks/paper_table.py archive runs/paper_table_prnwind              # an evaluated sweep, kept small
     python benchmarks/paper_table.py table                                         # the report over every archive
 
@@ -51,6 +52,15 @@ PLANS: dict[str, list[list[str]]] = {
     "Rooms-4": [["--preset", "mamba-lean", "--seeds", "0,1", "--steps", "4e5", "--set", "max_hours=0.75",
                  "--set", "eval_every=25000"],
                 ["--preset", "rl2", "--seeds", "0,1", "--steps", "1e8", "--set", "max_hours=0.25"]],
+    # Reacher-1: updates of ~0.7 s set the pace (~125 real steps/s, a 0.4 h probe), so a MAMBA seed takes a session
+    # of its own at 1.9 h (~800k real steps), and so does an RL2 seed at the same hours; one command a session with
+    # `--only K` into a directory of its own (`table` pools the seeds of several sweeps)
+    "Reacher-1": [["--preset", "mamba-lean", "--seeds", "0,", "--steps", "1e6", "--set", "max_hours=1.9",
+                   "--set", "eval_every=50000"],
+                  ["--preset", "mamba-lean", "--seeds", "1,", "--steps", "1e6", "--set", "max_hours=1.9",
+                   "--set", "eval_every=50000"],
+                  ["--preset", "rl2", "--seeds", "0,", "--steps", "1e9", "--set", "max_hours=1.9"],
+                  ["--preset", "rl2", "--seeds", "1,", "--steps", "1e9", "--set", "max_hours=1.9"]],
 }
 
 
@@ -101,13 +111,20 @@ def main() -> None:
     run_parser.add_argument("env", choices=sorted(PLANS))
     run_parser.add_argument("--out", type=Path, required=True, help="the sweep's directory")
     run_parser.add_argument("--episodes", default="1000", help="held-out tasks per checkpoint (1000)")
+    run_parser.add_argument("--only", type=int, metavar="K",
+                            help="run only the plan's K-th sweep command (1-based), for a plan longer than a session")
     sub.add_parser("archive", help="archive an evaluated sweep").add_argument("sweep_dir", type=Path)
     sub.add_parser("table", help="the report over every archived sweep")
     parser.add_argument("--results", type=Path, default=RESULTS,
                         help="where the archives and the table go (benchmarks/results/paper_table)")
     args = parser.parse_args()
     if args.command == "run":
-        for sweep in PLANS[args.env]:
+        plan = PLANS[args.env]
+        if args.only is not None:
+            if not 1 <= args.only <= len(plan):
+                parser.error(f"--only {args.only}: the {args.env} plan has sweep commands 1 to {len(plan)}")
+            plan = [plan[args.only - 1]]
+        for sweep in plan:
             mamba_rl("sweep", "--env", args.env, *sweep, "--out", str(args.out), "--no-progress", "--no-estimate")
         mamba_rl("evaluate-sweep", str(args.out), "--episodes", args.episodes, "--no-progress")
         mamba_rl("report", str(args.out))
