@@ -5,9 +5,9 @@
 
 Takes the newest replayed meta-episodes that contain a reward, runs the posterior of the checkpoint's world model
 over them, and compares the reward head's mean prediction with the real reward at the rewarded steps and
-elsewhere (and at the arrivals alone: rewarded steps after an unrewarded one), and the critic's value at rewarded
-steps against the rest. A world model that cannot reproduce the reward it was given (the reward is even part of
-the observation) gives imagination nothing to learn from.
+elsewhere (and at the arrivals alone: rewarded steps after an unrewarded one, also sub-episode by sub-episode),
+and the critic's value at rewarded steps against the rest. A world model that cannot reproduce the reward it was
+given (the reward is even part of the observation) gives imagination nothing to learn from.
 """
 
 from __future__ import annotations
@@ -23,10 +23,23 @@ import numpy as np
 from mamba_rl.dreamer.dists import categorical_kl, symexp, twohot_bins
 from mamba_rl.dreamer.rssm import features
 from mamba_rl.load import load_policy
+from mamba_rl.run_setup import make_env
 
 
 def two_hot_mean(logits: jax.Array, bins: jax.Array) -> np.ndarray:
     return np.asarray(symexp(jnp.sum(jax.nn.softmax(logits, -1) * bins, -1)))
+
+
+def sub_episode_of_steps(length: int, sub_episode_length: int) -> np.ndarray:
+    """[T]: the sub-episode (0-based) of each replayed step; step 0 is the reset, then sub-episodes of L steps."""
+    return np.maximum(np.arange(length) - 1, 0) // sub_episode_length
+
+
+def sub_episode_means(values: np.ndarray, where: np.ndarray, step_sub: np.ndarray, sub_episodes: int) -> list:
+    """values, where [B, T], step_sub [T] -> the mean of values at the `where` steps of each sub-episode (None
+    where it has none)."""
+    return [float(values[where & (step_sub == k)].mean()) if (where & (step_sub == k)).any() else None
+            for k in range(sub_episodes)]
 
 
 def diagnose(run_dir: Path, checkpoint: str = "latest", recent: int = 300, sequences: int = 16) -> dict:
@@ -51,6 +64,10 @@ def diagnose(run_dir: Path, checkpoint: str = "latest", recent: int = 300, seque
     # The arrivals: rewarded steps after an unrewarded one. Where the agent then sits on a paying cell (the last
     # goal of Rooms), those later steps dominate `hit`; the arrivals alone say whether one-off goals are predicted.
     onset = hit & ~np.pad(hit[:, :-1], ((0, 0), (1, 0)))  # [B, T]
+    # An arrival in the first sub-episode may be at a goal the agent has not yet found (the head can only predict
+    # its chance there); in a later one the task is known and the head should predict the full reward.
+    env = make_env(agent.config, 1, 0)
+    sub_episodes, step_sub = env.num_sub_episodes, sub_episode_of_steps(length, env.sub_episode_length)  # K, [T]
     # What the posterior adds to the prior at a step (nats), and whether the features carry the step's reward at
     # all: the decoder's reconstruction of the observation's reward entry (the observation ends [r, t / H]).
     kl = np.asarray(jnp.sum(categorical_kl(post, world_model.rssm.prior_log_probs(states.deter)), -1))  # [B, T]
@@ -72,6 +89,10 @@ def diagnose(run_dir: Path, checkpoint: str = "latest", recent: int = 300, seque
         # one step later: a head that lags the reward by a step would show it here
         "predicted_reward_after_onset_steps": float(predicted[:, 1:][onset[:, :-1]].mean()),
         "decoded_reward_at_onset_steps": float(decoded_reward[onset].mean()),
+        "onset_steps_by_sub_episode": [int(n) for n in np.stack(
+            [onset & (step_sub == k) for k in range(sub_episodes)]).sum((1, 2))],
+        "real_reward_at_onset_steps_by_sub_episode": sub_episode_means(real, onset, step_sub, sub_episodes),
+        "predicted_reward_at_onset_steps_by_sub_episode": sub_episode_means(predicted, onset, step_sub, sub_episodes),
         "decoded_reward_at_rewarded_steps": float(decoded_reward[hit].mean()),
         "decoded_reward_elsewhere": float(decoded_reward[~hit].mean()),
         "posterior_kl_at_rewarded_steps": float(kl[hit].mean()), "posterior_kl_elsewhere": float(kl[~hit].mean()),
