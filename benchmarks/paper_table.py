@@ -52,6 +52,12 @@ PLANS: dict[str, list[list[str]]] = {
     "Rooms-4": [["--preset", "mamba-lean", "--seeds", "0,1", "--steps", "4e5", "--set", "max_hours=0.75",
                  "--set", "eval_every=25000"],
                 ["--preset", "rl2", "--seeds", "0,1", "--steps", "1e8", "--set", "max_hours=0.25"]],
+    # Rooms-5 and Rooms-6: the same meta-episode of 2 x 100 steps, so Rooms-4's measured pace (375k-400k real steps
+    # in 41-45 min) at 0.8 h a seed; RL2: 0.25 h
+    **{env: [["--preset", "mamba-lean", "--seeds", "0,1", "--steps", "4e5", "--set", "max_hours=0.8",
+              "--set", "eval_every=25000"],
+             ["--preset", "rl2", "--seeds", "0,1", "--steps", "1e8", "--set", "max_hours=0.25"]]
+       for env in ("Rooms-5", "Rooms-6")},
     # Reacher-1: updates of ~0.7 s set the pace (~125 real steps/s, a 0.4 h probe), so a MAMBA seed takes a session
     # of its own at 1.9 h (~800k real steps), and so does an RL2 seed at the same hours; one command a session with
     # `--only K` into a directory of its own (`table` pools the seeds of several sweeps)
