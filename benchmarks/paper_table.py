@@ -29,44 +29,43 @@ RUN_FILES = ("config.json", "metrics.jsonl", "eval_final.json", "eval_sweep.json
 SWEEP_FILES = ("sweep_plan.json", "sweep_status.json", "sweep_eval.json", "report.md", "report.html",
                "report_summary.json")
 
+
+def lean(seeds: str, steps: str, hours: float, eval_every: int | None = None) -> list[str]:
+    """A `mamba-lean` sweep command (its arguments after --env)."""
+    every = [] if eval_every is None else ["--set", f"eval_every={eval_every}"]
+    return ["--preset", "mamba-lean", "--seeds", seeds, "--steps", steps, "--set", f"max_hours={hours}", *every]
+
+
+def rl2(seeds: str, steps: str, hours: float) -> list[str]:
+    """An RL2 sweep command (its arguments after --env)."""
+    return ["--preset", "rl2", "--seeds", seeds, "--steps", steps, "--set", f"max_hours={hours}"]
+
+
 # Per environment: the `mamba-rl sweep` commands (their arguments after --env), run one after the other into one
 # sweep directory. MAMBA runs the compute-lean preset, RL2 gets at most MAMBA's wall-clock (each run stops at its
 # step budget or at max_hours, whichever comes first). Each budget is what fits one 3-hour working session on 2
 # cores; docs/results.md ("The paper's table beyond PRN") gives what each reached.
 PLANS: dict[str, list[list[str]]] = {
-    # MAMBA: PRN's lean budget (500k real steps: 23-33 min a seed here); RL2 (~70k env steps/s on PRN-Wind): 0.4 h
-    "PRN-Wind": [["--preset", "mamba-lean", "--seeds", "0,1", "--steps", "5e5", "--set", "max_hours=0.75"],
-                 ["--preset", "rl2", "--seeds", "0,1", "--steps", "1e8", "--set", "max_hours=0.4"]],
+    # MAMBA: PRN's lean budget (500k real steps: 23-33 min a seed here); RL2 (~81k env steps/s on PRN-Wind): 0.4 h
+    "PRN-Wind": [lean("0,1", "5e5", 0.75), rl2("0,1", "1e8", 0.4)],
     # MAMBA at the lean train ratio 0.04 (config.PRESET_ENV_DEFAULTS), 0.7 h a seed (~340k real steps; first
     # planned at 0.5 h, raised when seed 0 was still rising there: 43.8, 52.3, 61.2 over its last 50k); RL2: 0.25 h
-    "EscapeRoom": [["--preset", "mamba-lean", "--seeds", "0,1", "--steps", "4e5", "--set", "max_hours=0.7",
-                    "--set", "eval_every=25000"],
-                   ["--preset", "rl2", "--seeds", "0,1", "--steps", "1e8", "--set", "max_hours=0.25"]],
+    "EscapeRoom": [lean("0,1", "4e5", 0.7, 25000), rl2("0,1", "1e8", 0.25)],
     # MAMBA at the lean Rooms settings (train ratio 0.04, horizon schedule over 300k: config.PRESET_ENV_DEFAULTS),
     # 0.6 h a seed (~360k real steps estimated; measured 360k-393k); RL2: 0.25 h
-    "Rooms-3": [["--preset", "mamba-lean", "--seeds", "0,1", "--steps", "4e5", "--set", "max_hours=0.6",
-                 "--set", "eval_every=25000"],
-                ["--preset", "rl2", "--seeds", "0,1", "--steps", "1e8", "--set", "max_hours=0.25"]],
+    "Rooms-3": [lean("0,1", "4e5", 0.6, 25000), rl2("0,1", "1e8", 0.25)],
     # Rooms-4 at the same Rooms settings, 0.75 h a seed (the dry-run estimate: 59 min per 400k real steps, so
     # ~300k: the horizon schedule is full at the end); RL2: 0.25 h
-    "Rooms-4": [["--preset", "mamba-lean", "--seeds", "0,1", "--steps", "4e5", "--set", "max_hours=0.75",
-                 "--set", "eval_every=25000"],
-                ["--preset", "rl2", "--seeds", "0,1", "--steps", "1e8", "--set", "max_hours=0.25"]],
+    "Rooms-4": [lean("0,1", "4e5", 0.75, 25000), rl2("0,1", "1e8", 0.25)],
     # Rooms-5 and Rooms-6: the same meta-episode of 2 x 100 steps, so Rooms-4's measured pace (375k-400k real steps
     # in 41-45 min) at 0.8 h a seed; RL2: 0.25 h
-    **{env: [["--preset", "mamba-lean", "--seeds", "0,1", "--steps", "4e5", "--set", "max_hours=0.8",
-              "--set", "eval_every=25000"],
-             ["--preset", "rl2", "--seeds", "0,1", "--steps", "1e8", "--set", "max_hours=0.25"]]
-       for env in ("Rooms-5", "Rooms-6")},
-    # Reacher-1: updates of ~0.7 s set the pace (~125 real steps/s, a 0.4 h probe), so a MAMBA seed takes a session
-    # of its own at 1.9 h (~800k real steps), and so does an RL2 seed at the same hours; one command a session with
-    # `--only K` into a directory of its own (`table` pools the seeds of several sweeps)
-    "Reacher-1": [["--preset", "mamba-lean", "--seeds", "0,", "--steps", "1e6", "--set", "max_hours=1.9",
-                   "--set", "eval_every=50000"],
-                  ["--preset", "mamba-lean", "--seeds", "1,", "--steps", "1e6", "--set", "max_hours=1.9",
-                   "--set", "eval_every=50000"],
-                  ["--preset", "rl2", "--seeds", "0,", "--steps", "1e9", "--set", "max_hours=1.9"],
-                  ["--preset", "rl2", "--seeds", "1,", "--steps", "1e9", "--set", "max_hours=1.9"]],
+    "Rooms-5": [lean("0,1", "4e5", 0.8, 25000), rl2("0,1", "1e8", 0.25)],
+    "Rooms-6": [lean("0,1", "4e5", 0.8, 25000), rl2("0,1", "1e8", 0.25)],
+    # Reacher-1: updates of ~0.7-1 s set the pace (~92-140 real steps/s), so a MAMBA seed takes a session of its own
+    # at 1.9 h (~700k real steps), and so does an RL2 seed at the same hours; one command a session with `--only K`
+    # into a directory of its own (`table` pools the seeds of several sweeps)
+    "Reacher-1": [lean("0,", "1e6", 1.9, 50000), lean("1,", "1e6", 1.9, 50000),
+                  rl2("0,", "1e9", 1.9), rl2("1,", "1e9", 1.9)],
 }
 
 

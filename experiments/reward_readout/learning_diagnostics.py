@@ -66,8 +66,9 @@ def diagnose(run_dir: Path, checkpoint: str = "latest", recent: int = 300, seque
     onset = hit & ~np.pad(hit[:, :-1], ((0, 0), (1, 0)))  # [B, T]
     # An arrival in the first sub-episode may be at a goal the agent has not yet found (the head can only predict
     # its chance there); in a later one the task is known and the head should predict the full reward.
-    env = make_env(agent.config, 1, 0)
+    env = make_env(agent.config, 1, 0)  # only for its episode lengths
     sub_episodes, step_sub = env.num_sub_episodes, sub_episode_of_steps(length, env.sub_episode_length)  # K, [T]
+    env.close()
     # What the posterior adds to the prior at a step (nats), and whether the features carry the step's reward at
     # all: the decoder's reconstruction of the observation's reward entry (the observation ends [r, t / H]).
     kl = np.asarray(jnp.sum(categorical_kl(post, world_model.rssm.prior_log_probs(states.deter)), -1))  # [B, T]
@@ -89,8 +90,7 @@ def diagnose(run_dir: Path, checkpoint: str = "latest", recent: int = 300, seque
         # one step later: a head that lags the reward by a step would show it here
         "predicted_reward_after_onset_steps": float(predicted[:, 1:][onset[:, :-1]].mean()),
         "decoded_reward_at_onset_steps": float(decoded_reward[onset].mean()),
-        "onset_steps_by_sub_episode": [int(n) for n in np.stack(
-            [onset & (step_sub == k) for k in range(sub_episodes)]).sum((1, 2))],
+        "onset_steps_by_sub_episode": [int((onset & (step_sub == k)).sum()) for k in range(sub_episodes)],
         "real_reward_at_onset_steps_by_sub_episode": sub_episode_means(real, onset, step_sub, sub_episodes),
         "predicted_reward_at_onset_steps_by_sub_episode": sub_episode_means(predicted, onset, step_sub, sub_episodes),
         "decoded_reward_at_rewarded_steps": float(decoded_reward[hit].mean()),
